@@ -1,0 +1,90 @@
+"""The `ccb` command line: `ccb <verb> ...`, each verb with `--json PATH`.
+
+Bad input ends in one sentence on stderr and exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from ccb.errors import CcbError
+from ccb.io import atomic_write_json
+
+EXIT_BAD_INPUT = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports usage errors as one sentence, like every other error."""
+
+    def error(self, message: str):
+        raise CcbError(f"{message} (see `{self.prog} --help`)")
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value}")
+    return value
+
+
+def _add_station(sub) -> None:
+    p = sub.add_parser("station", help="build a station, hold still for 2 s, record it")
+    p.add_argument("--furniture", default="swivel_chair", help="swivel_chair or table")
+    p.add_argument("--seed", type=_non_negative_int, default=0)
+    p.add_argument("--scenario", type=Path, help="scenario YAML (flags override it)")
+    p.add_argument("--duration", type=float, default=2.0, help="[s] simulated")
+    p.add_argument("--record", type=Path, help="write a Meshcat HTML recording here")
+    p.add_argument("--json", type=Path, help="write the station's bodies, frames and poses here")
+    p.set_defaults(run=_run_station)
+
+
+def _run_station(args) -> dict:
+    from ccb.diagrams.scenario import load_scenario
+    from ccb.diagrams.station import run_station
+
+    scenario = load_scenario(args.scenario, furniture=args.furniture, seed=args.seed)
+    report = run_station(scenario, duration=args.duration, record=args.record)
+    print(
+        f"station {scenario.furniture} (seed {scenario.seed}): {len(report['parts'])} parts, "
+        f"built in {report['build_s']:.2f} s, {report['duration_s']:.1f} s simulated in "
+        f"{report['sim_wall_s']:.2f} s ({report['step_us']:.0f} µs per plant step)"
+    )
+    if args.record:
+        print(f"recording: {args.record} ({report['recording_bytes'] / 1e6:.1f} MB)")
+    return report
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="ccb", description=__doc__.splitlines()[0])
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    sub = parser.add_subparsers(dest="verb", required=True, parser_class=_Parser)
+    _add_station(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run one verb; returns the process exit status."""
+    try:
+        args = build_parser().parse_args(argv)
+        started = time.perf_counter()
+        report = args.run(args)
+        if getattr(args, "json", None) and report is not None:
+            report.setdefault("wall_s", time.perf_counter() - started)
+            atomic_write_json(args.json, report)
+        return 0
+    except CcbError as e:
+        print(f"ccb: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("ccb: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

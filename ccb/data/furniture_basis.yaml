@@ -1,0 +1,61 @@
+# The causal control basis (Φ, G_C, G_T) for furniture assembly, after the paper's
+# Section IV-A and Figs. 3–5. The schema is CausalControlBasis.from_yaml's (ccb/basis.py).
+# Tolerances are first values, to be tuned against the connection check: pos [m],
+# rot [rad], screw [rad]; pose converges when both its pos and rot parts are within them.
+# Write floats with a dot (5.0e-3, not 5e-3): YAML 1.1 reads "5e-3" as text.
+
+controllers:                       # Φ = {φ_6Dpose, φ_pos, φ_rot, φ_screw}  (Eq. 2)
+  pose:
+    kind: pose
+    tolerance: 0.005               # [m] for position, and rot's 0.05 [rad] for orientation
+    description: "φ_6Dpose = ½‖x − x_goal‖² over SE(3): put the object frame at a pose."
+    params: {rot_tolerance: 0.05}  # [rad]
+  pos:
+    kind: pos
+    tolerance: 0.005               # [m]
+    description: "φ_pos = ½‖p − p_goal‖²: put the object frame at a position."
+  rot:
+    kind: rot
+    tolerance: 0.05                # [rad]
+    description: "φ_rot = 2 arccos(|q · q_goal|): align the object frame with a rotation."
+  screw:
+    kind: screw
+    tolerance: 0.05                # [rad]
+    description: "φ_screw = ½(q_wrist − q_goal_wrist)², q_goal_wrist = q_init_wrist + θ."
+    params: {theta: 6.2832}        # θ [rad]: one full turn of the wrist roll joint
+
+causal_graphs:
+  # Fig. 3: single-objective controllers, named phi-<controller> after the paper's φ. Once
+  # a controller converges it induces an effect on the acted-on object obj (the held part,
+  # or the gripper) for the given goal.
+  phi-pose:  {controllers: [pose],  effects: ["at-pose(?obj, ?goal)"]}
+  phi-pos:   {controllers: [pos],   effects: ["at-position(?obj, ?goal)"]}
+  phi-rot:   {controllers: [rot],   effects: ["at-rotation(?obj, ?goal)"]}
+  phi-screw: {controllers: [screw], effects: ["screwed(?obj, ?theta)"]}
+  # Fig. 4: multi-objective connect actions, named like their temporal graphs: which
+  # controllers, when they may run, and the composed effect. How to compose them is chosen
+  # from the estimates over the action space (the permutations of the controllers).
+  insert:
+    connect: true
+    preconditions: ["holding(?obj)", "grounded(?target)", "can-insert(?obj, ?target)",
+                    "at-pose(?obj, ready)"]
+    controllers: [pos, rot]
+    effects: ["aligned(?obj, ?target)", "connected(?obj, ?target)"]
+  screw:
+    connect: true
+    preconditions: ["holding(?obj)", "grounded(?target)", "can-screw(?obj, ?target)",
+                    "at-pose(?obj, ready)"]
+    controllers: [pos, rot, screw]
+    effects: ["aligned(?obj, ?target)", "screwed(?obj, ?theta)", "connected(?obj, ?target)"]
+
+temporal_graphs:
+  # Fig. 5. The compose step is the blue box: the selected composition of the causal graph.
+  pick-up:
+    params: [obj]
+    steps: [gripper_open, {move: pre_grasp}, {move: grasp}, gripper_close, {move: post_grasp}]
+  insert:
+    params: [obj, target]
+    steps: [{move: ready}, compose, connect, gripper_open]
+  screw:
+    params: [obj, target]
+    steps: [{move: ready}, compose, connect, gripper_open]

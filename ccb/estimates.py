@@ -1,0 +1,512 @@
+"""Transition-probability estimates P̂(s'|s, a) from walkouts, and their files.
+
+A :class:`WalkoutResult` is one simulated run of one composition, scored by Eq. 1. An
+:class:`Estimate` aggregates the walkouts of one composition; an :class:`EstimateTable` holds
+the estimates of every composition of one action, precomputes the ranking (so selection at
+run time is a constant-time lookup) and is saved atomically as JSON. It is tied to the basis
+it was made for by the basis hash and refused for another basis, action or version.
+
+Version rule: a file is read only by a ccb of the same major.minor version as the one that
+wrote it. While ccb is 0.x a minor release may change the file format, so a 0.1 file is not
+read by 0.2; patch releases never change it.
+
+Walkouts are checkpointed one JSON line each (:func:`append_jsonl`), so a killed run resumes
+with :func:`read_jsonl`, which drops the unterminated last line a kill leaves behind.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import operator
+import os
+import re
+from collections import Counter
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from ccb import __version__
+from ccb.composition import Composition
+from ccb.errors import CcbError, EstimatesError
+from ccb.io import atomic_write_text
+from ccb.stats import Outcome, eq1_score, mean_interval, wilson_interval
+
+if TYPE_CHECKING:
+    from ccb.basis import CausalControlBasis
+
+_EPS = 1e-9  # slack for float round-off in consistency checks
+_PHI = ("phi_start", "phi_end")
+
+
+def walkout_seed(seed: int, composition_label: str, index: int) -> int:
+    """A stable seed in [0, 2⁶³) for walkout ``index`` of a composition, from sha256 (never
+    Python's salted ``hash``), so every walkout draws the same stream on any worker count."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or not isinstance(index, int):
+        raise EstimatesError(f"walkout_seed needs integer seed and index, got {seed!r}, {index!r}.")
+    key = json.dumps([seed, composition_label, index], ensure_ascii=False).encode()
+    return int.from_bytes(hashlib.sha256(key).digest()[:8], "big") >> 1
+
+
+# ---- one walkout ------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class WalkoutResult:
+    """One walkout: its composition, index and seed, how it ended, φ_a at start and at the
+    end (dimensionless composed potential), controller updates used, wall time [s], and the
+    error text when it ``failed``."""
+
+    composition_label: str
+    index: int
+    seed: int
+    outcome: Outcome
+    phi_start: float
+    phi_end: float
+    updates: int
+    seconds: float
+    error: str | None = None
+
+    def __post_init__(self) -> None:
+        try:
+            object.__setattr__(self, "outcome", Outcome(self.outcome))
+        except ValueError:
+            raise EstimatesError(f"walkout outcome {self.outcome!r} is unknown.") from None
+        try:  # numpy scalars become plain numbers, so results always serialise
+            for key in ("index", "seed", "updates"):
+                object.__setattr__(self, key, operator.index(getattr(self, key)))
+            for key in (*_PHI, "seconds"):
+                object.__setattr__(self, key, float(getattr(self, key)))
+        except (TypeError, ValueError):
+            raise EstimatesError(
+                f"walkout '{key}' has a bad value {getattr(self, key)!r}."
+            ) from None
+
+    @property
+    def score(self) -> float:
+        """This walkout's P̂ by Eq. 1."""
+        return eq1_score(self.outcome, self.phi_start, self.phi_end)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON data; non-finite φ values become null (read back as NaN)."""
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        d["outcome"] = self.outcome.value
+        for key in _PHI:
+            d[key] = d[key] if d[key] is not None and math.isfinite(d[key]) else None
+        return d
+
+    @classmethod
+    def from_dict(cls, data: Any) -> WalkoutResult:
+        """Inverse of :meth:`to_dict`; EstimatesError on missing, unknown or mistyped keys."""
+        _keys(data, "a walkout result", [f.name for f in fields(cls)], optional=("error",))
+        for key in ("index", "seed", "updates"):
+            _int(data[key], f"walkout '{key}'")
+        for key in ("composition_label", "outcome"):
+            _text(data[key], f"walkout '{key}'")
+        if data.get("error") is not None:
+            _text(data["error"], "walkout 'error'")
+        phi = {k: math.nan if data[k] is None else _num(data[k], k) for k in _PHI}
+        return cls(**{**data, **phi, "seconds": _num(data["seconds"], "seconds")})
+
+
+# ---- one composition --------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """P̂ of one composition over n walkouts: the mean Eq. 1 score ``p_hat`` and its interval,
+    the count and Wilson interval of met walkouts, the other outcome counts (met +
+    bad_progress + partial + failed = n), mean controller updates and total seconds."""
+
+    label: str
+    priority: tuple[str, ...]
+    n: int
+    p_hat: float
+    ci95: tuple[float, float]
+    met: int
+    met_ci95: tuple[float, float]
+    bad_progress: int
+    partial: int
+    failed: int
+    mean_updates: float
+    seconds: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "priority", tuple(self.priority))
+        object.__setattr__(self, "ci95", tuple(self.ci95))
+        object.__setattr__(self, "met_ci95", tuple(self.met_ci95))
+        _check_estimate(self)
+
+    @property
+    def composition(self) -> Composition:
+        return Composition(self.priority)
+
+    @property
+    def met_fraction(self) -> float:
+        return self.met / self.n
+
+    @classmethod
+    def from_results(cls, composition: Composition | str, results: Iterable[WalkoutResult]):
+        """Aggregate the walkouts of ``composition`` (each index once)."""
+        comp, results = Composition.parse(composition), tuple(results)
+        if not results:
+            raise EstimatesError(f"no walkouts to estimate '{comp.label}' from.")
+        for r in results:
+            if r.composition_label != comp.label:
+                raise EstimatesError(f"a walkout of '{r.composition_label}' is not '{comp.label}'.")
+        repeated = [i for i, k in Counter(r.index for r in results).items() if k > 1]
+        if repeated:
+            raise EstimatesError(f"walkout index {repeated[0]} of '{comp.label}' appears twice.")
+        n, counts = len(results), Counter(r.outcome for r in results)
+        scores = [r.score for r in results]
+        return cls(
+            label=comp.label,
+            priority=comp.priority,
+            n=n,
+            p_hat=math.fsum(scores) / n,
+            ci95=mean_interval(scores),
+            met=counts[Outcome.MET],
+            met_ci95=wilson_interval(counts[Outcome.MET], n),
+            bad_progress=counts[Outcome.BAD_PROGRESS],
+            partial=counts[Outcome.PARTIAL],
+            failed=counts[Outcome.FAILED],
+            mean_updates=math.fsum(r.updates for r in results) / n,
+            seconds=math.fsum(r.seconds for r in results),
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        return {
+            **d,
+            "priority": list(self.priority),
+            "ci95": list(self.ci95),
+            "met_ci95": list(self.met_ci95),
+        }
+
+
+def _check_estimate(e: Estimate) -> None:
+    try:
+        label = Composition(e.priority).label
+    except CcbError as err:
+        raise EstimatesError(f"estimate '{e.label}' has a bad priority: {err}") from None
+    if label != e.label:
+        raise EstimatesError(f"estimate label '{e.label}' does not match its priority {label!r}.")
+    for key in ("n", "met", "bad_progress", "partial", "failed"):
+        if _int(getattr(e, key), f"'{key}' of '{e.label}'") < 0:
+            raise EstimatesError(f"'{key}' of '{e.label}' is negative.")
+    if e.n < 1 or e.met + e.bad_progress + e.partial + e.failed != e.n:
+        raise EstimatesError(
+            f"counts of '{e.label}' are inconsistent: met + bad_progress + partial + failed "
+            f"= {e.met + e.bad_progress + e.partial + e.failed}, but n = {e.n}."
+        )
+    _unit(e.p_hat, f"p_hat of '{e.label}'")
+    for key, centre in (("ci95", e.p_hat), ("met_ci95", e.met / e.n)):
+        lo, hi = _pair(getattr(e, key), f"{key} of '{e.label}'")
+        if not lo - _EPS <= centre <= hi + _EPS:
+            raise EstimatesError(f"{key} of '{e.label}' = [{lo}, {hi}] does not contain {centre}.")
+    if not e.met / e.n - _EPS <= e.p_hat <= (e.met + e.partial) / e.n + _EPS:
+        raise EstimatesError(
+            f"p_hat of '{e.label}' = {e.p_hat} is inconsistent with its counts: Eq. 1 puts it "
+            f"between met/n and (met + partial)/n."
+        )
+    for key in ("mean_updates", "seconds"):
+        if _num(getattr(e, key), f"{key} of '{e.label}'") < 0:
+            raise EstimatesError(f"{key} of '{e.label}' is negative.")
+
+
+# ---- one action -------------------------------------------------------------------------
+
+_TABLE_KEYS = (
+    "action",
+    "method",
+    "fidelity",
+    "steps",
+    "seed",
+    "walkouts_per_composition",
+    "basis_hash",
+    "version",
+    "estimates",
+)
+
+
+@dataclass(frozen=True)
+class EstimateTable:
+    """The estimates of every composition of ``action``, made by ``method`` (e.g. walkouts)
+    at ``fidelity`` (e.g. kinematic, dynamic) with at most ``steps`` controller updates per
+    walkout, from ``seed``. ``best()`` and ``ranked()`` are precomputed at construction."""
+
+    action: str
+    method: str
+    fidelity: str
+    steps: int
+    seed: int
+    estimates: tuple[Estimate, ...]
+    basis_hash: str
+    version: str = __version__
+    walkouts_per_composition: int = 0
+    _ranked: tuple[Estimate, ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "estimates", tuple(self.estimates))
+        for key in ("action", "method", "fidelity", "basis_hash", "version"):
+            if not isinstance(getattr(self, key), str) or not getattr(self, key):
+                raise EstimatesError(f"the table's '{key}' must be non-empty text.")
+        for key in ("steps", "seed", "walkouts_per_composition"):
+            _int(getattr(self, key), f"the table's '{key}'")
+        if self.steps < 1 or self.walkouts_per_composition < 0:
+            raise EstimatesError("the table's 'steps' must be >= 1 and its walkouts >= 0.")
+        _major_minor(self.version)
+        if not self.estimates or not all(isinstance(e, Estimate) for e in self.estimates):
+            raise EstimatesError(f"the table for '{self.action}' needs at least one Estimate.")
+        labels = Counter(e.label for e in self.estimates)
+        if max(labels.values()) > 1:
+            raise EstimatesError(f"the table repeats composition '{labels.most_common(1)[0][0]}'.")
+        ranked = sorted(self.estimates, key=lambda e: (-e.p_hat, -e.met_fraction, e.label))
+        object.__setattr__(self, "_ranked", tuple(ranked))
+
+    def best(self, action: str | None = None) -> Estimate:
+        """The estimate of highest p̂ (ties: higher met fraction, then label): a lookup."""
+        if action is not None and action != self.action:
+            raise EstimatesError(f"these estimates are for '{self.action}', not '{action}'.")
+        return self._ranked[0]
+
+    def ranked(self) -> tuple[Estimate, ...]:
+        """All estimates, best first: the order of the next-best retry policy."""
+        return self._ranked
+
+    @classmethod
+    def from_results(
+        cls,
+        basis: CausalControlBasis,
+        action: str,
+        results: Iterable[WalkoutResult],
+        *,
+        method: str,
+        fidelity: str,
+        steps: int,
+        seed: int,
+    ) -> EstimateTable:
+        """Group ``results`` by composition over ``basis.action_space(action)``; every
+        composition needs walkouts, and a walkout of any other composition is refused."""
+        space = {c.label: c for c in basis.action_space(action)}
+        groups: dict[str, list[WalkoutResult]] = {label: [] for label in space}
+        for r in results:
+            if r.composition_label not in groups:
+                raise EstimatesError(f"'{r.composition_label}' is not a composition of '{action}'.")
+            groups[r.composition_label].append(r)
+        estimates = tuple(Estimate.from_results(space[k], v) for k, v in groups.items())
+        n = max(e.n for e in estimates)
+        return cls(
+            action, method, fidelity, steps, seed, estimates, basis.hash, walkouts_per_composition=n
+        )
+
+    # ---- files --------------------------------------------------------------------------
+
+    def to_dict(self) -> dict[str, Any]:
+        d = {key: getattr(self, key) for key in _TABLE_KEYS}
+        return {**d, "estimates": [e.to_dict() for e in self.estimates]}
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, ensure_ascii=False, allow_nan=False) + "\n"
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write atomically: a temporary file beside ``path``, fsynced, then renamed over it,
+        so a crash never leaves a half-written table in place of a good one."""
+        text = self.to_json()
+        try:
+            return atomic_write_text(path, text)
+        except OSError as e:
+            raise EstimatesError(f"cannot write estimates to {path}: {e.strerror or e}.") from e
+
+    @classmethod
+    def from_dict(cls, data: Any) -> EstimateTable:
+        """Parse the JSON data of :meth:`to_dict`, strictly (no missing or unknown keys)."""
+        _keys(data, "the estimates file", _TABLE_KEYS)
+        if not isinstance(data["estimates"], list):
+            raise EstimatesError("'estimates' must be a list.")
+        names = [f.name for f in fields(Estimate)]
+        estimates = []
+        for i, e in enumerate(data["estimates"]):
+            _keys(e, f"estimate {i}", names)
+            _text(e["label"], f"'label' of estimate {i}")
+            if not isinstance(e["priority"], list):
+                raise EstimatesError(f"'priority' of estimate {i} must be a list of names.")
+            estimates.append(Estimate(**e))
+        return cls(**{**data, "estimates": tuple(estimates)})
+
+    @classmethod
+    def load(
+        cls,
+        path: str | os.PathLike[str],
+        basis: CausalControlBasis | None = None,
+        action: str | None = None,
+    ) -> EstimateTable:
+        """Read a table, refusing (EstimatesError) a missing, truncated or malformed file,
+        out-of-range or inconsistent values, another ccb major.minor version, and, when
+        given, another ``basis`` (by hash) or ``action``, or missing compositions."""
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text("utf-8"))
+        except FileNotFoundError:
+            raise EstimatesError(f"estimates file {path} does not exist.") from None
+        except json.JSONDecodeError as e:
+            raise EstimatesError(
+                f"estimates file {path} is not valid JSON at line {e.lineno}, column {e.colno} "
+                f"(truncated or corrupt)."
+            ) from None
+        except (OSError, UnicodeDecodeError) as e:
+            raise EstimatesError(f"estimates file {path} cannot be read: {e}.") from None
+        if isinstance(data, dict) and isinstance(data.get("version"), str):
+            if _major_minor(data["version"]) != _major_minor(__version__):
+                raise EstimatesError(
+                    f"estimates file {path} was written by ccb {data['version']}; this is ccb "
+                    f"{__version__}, which reads only {'.'.join(__version__.split('.')[:2])}.x "
+                    f"files. Re-run the estimation."
+                )
+        try:
+            table = cls.from_dict(data)
+        except EstimatesError as e:
+            raise EstimatesError(f"estimates file {path}: {e}") from None
+        if basis is not None and table.basis_hash != basis.hash:
+            raise EstimatesError(
+                f"estimates file {path} was made for another basis (hash {table.basis_hash[:12]}, "
+                f"this basis is {basis.hash[:12]}). Re-run the estimation."
+            )
+        if action is not None and table.action != action:
+            raise EstimatesError(f"estimates file {path} is for '{table.action}', not '{action}'.")
+        if basis is not None and action is not None:
+            have = {e.label for e in table.estimates}
+            missing = {c.label for c in basis.action_space(action)} - have
+            if missing:
+                raise EstimatesError(f"estimates file {path} lacks '{sorted(missing)[0]}'.")
+        return table
+
+    # ---- reporting ----------------------------------------------------------------------
+
+    def summary_dict(self) -> dict[str, Any]:
+        """The machine-readable summary (CLI ``--json``), estimates best first with all their
+        fields; ``seconds`` is the total walkout time, independent of the number of workers."""
+        return {
+            "action": self.action,
+            "method": self.method,
+            "fidelity": self.fidelity,
+            "steps": self.steps,
+            "seed": self.seed,
+            "walkouts_per_composition": self.walkouts_per_composition,
+            "seconds": math.fsum(e.seconds for e in self.estimates),
+            "estimates": [e.to_dict() for e in self._ranked],
+        }
+
+
+def format_table(table: EstimateTable) -> str:
+    """The paper's table form as text (composition, P̂, 95% interval, n), best first."""
+    rows = [
+        (e.label, f"{e.p_hat:.3f}", f"[{e.ci95[0]:.3f}, {e.ci95[1]:.3f}]", str(e.n))
+        for e in table.ranked()
+    ]
+    head = ("composition a", "P̂(s'|s,a)", "95% interval", "n")
+    widths = [max(len(r[i]) for r in [head, *rows]) for i in range(4)]
+    title = (
+        f"{table.action}: {table.method} ({table.fidelity}, T = {table.steps}, seed {table.seed})"
+    )
+
+    def line(r: tuple[str, ...]) -> str:
+        return f"{r[0]:<{widths[0]}}  {r[1]:>{widths[1]}}  {r[2]:>{widths[2]}}  {r[3]:>{widths[3]}}"
+
+    return "\n".join([title, line(head), *map(line, rows)]) + "\n"
+
+
+# ---- checkpoints ------------------------------------------------------------------------
+
+
+def append_jsonl(path: str | os.PathLike[str], result: WalkoutResult) -> None:
+    """Append one walkout as one JSON line, flushed and fsynced. An unterminated tail (from
+    a killed writer) is cut off first, so it can never glue onto this line."""
+    line = (json.dumps(result.to_dict(), ensure_ascii=False, allow_nan=False) + "\n").encode()
+    with open(path, "a+b") as f:
+        size = f.seek(0, os.SEEK_END)
+        if size:
+            f.seek(size - 1)
+            if f.read(1) != b"\n":
+                f.seek(0)
+                f.truncate(f.read().rfind(b"\n") + 1)
+        f.write(line)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def read_jsonl(path: str | os.PathLike[str]) -> list[WalkoutResult]:
+    """The walkouts checkpointed in ``path`` ([] if it does not exist). A last line without
+    its newline is what a killed writer leaves, and is skipped; a bad line elsewhere is
+    corruption and raises EstimatesError."""
+    try:
+        text = Path(path).read_text("utf-8", errors="replace")
+    except FileNotFoundError:
+        return []
+    lines = text.split("\n")[:-1]  # the piece after the last newline is unterminated: skip it
+    results = []
+    for number, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            results.append(WalkoutResult.from_dict(json.loads(line)))
+        except (json.JSONDecodeError, EstimatesError) as e:
+            raise EstimatesError(f"checkpoint {path} line {number} is corrupt: {e}") from None
+    return results
+
+
+# ---- checks -----------------------------------------------------------------------------
+
+
+def _keys(data: Any, what: str, required: Iterable[str], optional: Iterable[str] = ()) -> None:
+    if not isinstance(data, Mapping):
+        raise EstimatesError(f"{what} must be a JSON object.")
+    required, optional = [k for k in required if k not in optional], list(optional)
+    missing = [k for k in required if k not in data]
+    if missing:
+        raise EstimatesError(f"{what} is missing '{missing[0]}' (wrong schema).")
+    unknown = [k for k in data if k not in required and k not in optional]
+    if unknown:
+        raise EstimatesError(f"{what} has unknown key '{unknown[0]}' (wrong schema).")
+
+
+def _text(value: Any, what: str) -> str:
+    if not isinstance(value, str):
+        raise EstimatesError(f"{what} must be text, got {value!r}.")
+    return value
+
+
+def _int(value: Any, what: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise EstimatesError(f"{what} must be an integer, got {value!r}.")
+    return value
+
+
+def _num(value: Any, what: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise EstimatesError(f"{what} must be a finite number, got {value!r}.")
+    return float(value)
+
+
+def _unit(value: Any, what: str) -> float:
+    if not 0.0 <= _num(value, what) <= 1.0:
+        raise EstimatesError(f"{what} = {value} is outside [0, 1].")
+    return float(value)
+
+
+def _pair(value: Any, what: str) -> tuple[float, float]:
+    if not isinstance(value, tuple | list) or len(value) != 2:
+        raise EstimatesError(f"{what} must be a pair [lo, hi].")
+    lo, hi = _unit(value[0], what), _unit(value[1], what)
+    if lo > hi:
+        raise EstimatesError(f"{what} = [{lo}, {hi}] has lo > hi.")
+    return lo, hi
+
+
+def _major_minor(version: str) -> tuple[int, int]:
+    m = re.match(r"(\d+)\.(\d+)", version) if isinstance(version, str) else None
+    if m is None:
+        raise EstimatesError(f"version {version!r} is not of the form major.minor.patch.")
+    return int(m[1]), int(m[2])

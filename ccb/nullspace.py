@@ -1,0 +1,497 @@
+"""Composing controllers by nullspace projection, under joint limits (pure numpy).
+
+A task is a pair ``(J, dx)``: a Jacobian ``J`` (m x n) and the step ``dx`` (m) its
+controller wants in task space. A joint-space task (``screw``) uses a selector row as ``J``.
+Tasks are given highest priority first, as :class:`ccb.composition.Composition` orders them.
+
+Formulas (``formula=``):
+
+- ``"projection"`` (default; the paper's form, "j subject to i")::
+
+      Δq = Δq_1 + N_1 Δq_2 + N_12 Δq_3 + ...,      Δq_k = J_k⁺ dx_k
+
+  where ``N_1..k`` projects onto the nullspace of the *augmented* Jacobian [J_1; ..; J_k], so
+  a lower task never disturbs any higher one (not only the one just above it). Each
+  controller's own command is projected; the nullspace motion is not corrected for what
+  the higher tasks already did, which is what the paper composes.
+- ``"task_priority"`` (Siciliano-Slotine 1991, Baerlocher-Boulic 2004)::
+
+      Δq_k = Δq_(k-1) + (J_k N_1..k-1)⁺ (dx_k - J_k Δq_(k-1))
+
+  which compensates each task for the motion of the higher ones, so a compatible lower task
+  is tracked exactly.
+
+Pseudo-inverses. Commands use a damped least-squares inverse whose damping switches on
+near singularities only (Nakamura-Hanafusa 1986, Maciejewski-Klein 1988), applied per
+singular value so well-conditioned directions stay exact. Projectors use the *exact*
+pseudo-inverse: ``I - J⁺_λ J`` is not idempotent and ``J (I - J⁺_λ J) = λ²(JJᵀ+λ²)⁻¹J ≠ 0``,
+so a damped projector would let lower tasks leak into higher ones. The exact projector
+``I - QᵣQᵣᵀ`` (Qᵣ an orthonormal basis of J's row space) needs no 1/σ, so it is bounded at
+singularities too, and ``J N ≈ 0`` to rounding. Augmented projectors are built recursively,
+``N_1..k = N_1..k-1 - (J_k N_1..k-1)⁺ (J_k N_1..k-1)``.
+
+Numerics, chosen for the hot loop (one call per controller update, m <= 6, n ~ 7): the
+row-space basis comes from a column-pivoted QR (LAPACK geqp3, backward stable and rank
+revealing, ~4x cheaper here than an SVD); commands come from the eigen-decomposition of the
+small Gram matrix JJᵀ (σ² = its eigenvalues), whose squared conditioning is harmless for a
+damped command. Singular values below ``RANK_RCOND ‖J‖_F`` count as zero in projectors and
+below ``COMMAND_RCOND ‖J‖_F`` in commands (above the Gram matrix's rounding).
+
+Joint limits: Saturation in the Null Space (SNS; Flacco, De Luca, Khatib, ICRA 2012 and
+IEEE T-RO 2015), adapted to the recursive projection. :func:`step_bounds` turns position
+limits (less a margin) and velocity limits into per-joint bounds ``lo <= Δq <= hi`` that
+always contain 0. :func:`compose` then
+
+1. composes all tasks; if the step is within bounds it is returned as is;
+2. otherwise saturates the most-violating joint at the bound it broke: the joint leaves
+   every task Jacobian (its column is zeroed, ``N_0 = W`` is the free-joint selector) and
+   its fixed motion is charged to every task (``dx_k - J_k Δq_sat``); it recomposes and
+   repeats while the free joints keep the rank of the augmented Jacobian, i.e. while the
+   saturation still lets every task be met;
+3. when saturation can no longer keep the tasks, it takes the largest scale s in [0, 1] of
+   the lowest-priority task that fits the bounds, over the saturation sets tried; if none
+   fits even at s = 0, it gives that task up and starts again with the tasks above it.
+
+A naive clip of the composed step loses the clipped joint's share of every task and the
+other joints never take it over; SNS hands it to the free joints, which is what lets
+pos + rot converge when a limit is active. The result is :class:`ComposedStep`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+from scipy.linalg import lapack
+
+from ccb.errors import ControllerError
+
+DEFAULT_DAMPING = 0.05
+"""λ_max, the damping at an exact singularity. # [task units per rad]"""
+DEFAULT_THRESHOLD = 0.1
+"""ε, the singular value below which damping starts. # [task units per rad]"""
+DEFAULT_MARGIN = 1e-3
+"""Distance kept from each position limit. # [rad] (or [m] for prismatic joints)"""
+RANK_RCOND = 1e-10
+"""Singular values below RANK_RCOND * ‖J‖_F count as zero in ranks and projectors."""
+COMMAND_RCOND = 1e-6
+"""Singular values below COMMAND_RCOND * ‖J‖_F are not commanded (Gram rounding is ~1e-8)."""
+FORMULAS = ("projection", "task_priority")
+
+_FEASIBLE = 1e-12  # [rad] slack when testing a step against its bounds
+_TINY = 1e-12  # a command shorter than this counts as zero # [rad]
+_syev = lapack.dsyev
+_geqp3 = lapack.dgeqp3
+_orgqr = lapack.dorgqr
+
+
+@dataclass(frozen=True, slots=True)
+class ComposedStep:
+    """One composed joint step and how the joint limits shaped it."""
+
+    dq: np.ndarray
+    """The joint step, within the step bounds. # [rad]"""
+    saturated: tuple[int, ...] = ()
+    """Joints SNS pinned at a bound, in the order it pinned them."""
+    task_scales: tuple[float, ...] = ()
+    """Per task, highest first: 1 met in full, s in (0, 1) scaled, 0 given up."""
+
+
+class StepBounds(NamedTuple):
+    """Per-joint bounds on one step, ``lo <= Δq <= hi`` with ``lo <= 0 <= hi``. # [rad]"""
+
+    lo: np.ndarray
+    hi: np.ndarray
+
+
+def step_bounds(
+    q: np.ndarray,
+    q_lo: np.ndarray,
+    q_hi: np.ndarray,
+    v_max: np.ndarray | float,
+    dt: float,
+    margin: float = DEFAULT_MARGIN,
+) -> StepBounds:
+    """Bounds on Δq that keep q inside [q_lo + margin, q_hi - margin] and |Δq| <= v_max dt.
+
+    A joint already inside the margin (or outside its limits) may stay or move back, never
+    further out, so 0 is always allowed and the result never leaves [q_lo, q_hi].
+    """
+    q, q_lo, q_hi = (_vector(a, name) for a, name in ((q, "q"), (q_lo, "q_lo"), (q_hi, "q_hi")))
+    v = np.broadcast_to(_finite(np.asarray(v_max, dtype=float), "v_max"), q.shape)
+    if not q.shape == q_lo.shape == q_hi.shape:
+        raise ControllerError("q, q_lo and q_hi must have the same length.")
+    if np.any(q_lo > q_hi) or np.any(v < 0) or not dt > 0 or not margin >= 0:
+        raise ControllerError("Limits need q_lo <= q_hi, v_max >= 0, dt > 0 and margin >= 0.")
+    reach = v * dt
+    lo = np.maximum(-reach, np.minimum(0.0, q_lo + margin - q))
+    hi = np.minimum(reach, np.maximum(0.0, q_hi - margin - q))
+    return StepBounds(lo, hi)
+
+
+def damped_pinv(
+    J: np.ndarray, damping: float = DEFAULT_DAMPING, threshold: float = DEFAULT_THRESHOLD
+) -> np.ndarray:
+    """Damped least-squares inverse ``Jᵀ(JJᵀ + λ²I)⁻¹`` (n x m), damped near singularities.
+
+    Each singular value σ gets its own λ² = (1 - (σ/ε)²) λ_max² when σ < ε, else 0, with
+    λ_max = ``damping`` and ε = ``threshold``: the Nakamura/Maciejewski schedule applied to
+    every small σ rather than only the smallest, so directions away from the singularity
+    are not damped. The gain σ/(σ² + λ²) is continuous, tends to 0 at σ = 0, and
+    ‖J⁺‖ <= 1/(2 λ_max √(1 - λ_max²/ε²)) when ε >= √2 λ_max (1/ε otherwise); with the
+    defaults that is 1.15/(2 λ_max). ``damping = 0`` gives the exact pseudo-inverse.
+    """
+    J = _matrix(J, "J")
+    U, h = _dls(J, (COMMAND_RCOND * _norm(J)) ** 2, damping * damping, threshold * threshold)
+    return J.T @ (h[:, None] * U.T) if U is None else J.T @ (U * h) @ U.T
+
+
+def nullspace_projector(J: np.ndarray, rcond: float = RANK_RCOND) -> np.ndarray:
+    """``N = I - J⁺J`` (n x n) with the exact pseudo-inverse, so ``J N ≈ 0`` to rounding.
+
+    The exact inverse is used even where commands are damped: a damped projector is not a
+    projector and lets lower tasks disturb higher ones. Singular values below
+    ``rcond * ‖J‖_F`` count as zero.
+    """
+    J = _matrix(J, "J")
+    return _shrink(np.eye(J.shape[1]), J, rcond * _norm(J))
+
+
+def project_onto_nullspace_of(
+    jacobians: Sequence[np.ndarray], dq: np.ndarray, rcond: float = RANK_RCOND
+) -> np.ndarray:
+    """``N(J_aug) dq``: the part of ``dq`` that moves none of the (higher) tasks."""
+    dq = _vector(dq, "dq")
+    if not len(jacobians):
+        return dq.copy()
+    J = np.vstack([_matrix(j, "J") for j in jacobians])
+    if J.shape[1] != dq.shape[0]:
+        raise ControllerError(f"Jacobians have {J.shape[1]} columns but dq has {dq.shape[0]}.")
+    return nullspace_projector(J, rcond) @ dq
+
+
+def compose(
+    tasks: Sequence[tuple[np.ndarray, np.ndarray]],
+    bounds: tuple[np.ndarray, np.ndarray] | None = None,
+    *,
+    formula: str = "projection",
+    damping: float = DEFAULT_DAMPING,
+    threshold: float = DEFAULT_THRESHOLD,
+) -> ComposedStep:
+    """Compose tasks ``(J_k, dx_k)``, highest priority first, into one joint step.
+
+    ``formula`` is ``"projection"`` (default, the paper's) or ``"task_priority"``; see the
+    module docstring. With ``bounds = (lo, hi)`` (from :func:`step_bounds`) the step is
+    shaped by SNS and always lies within them; without, it is the plain composition.
+    """
+    if formula not in FORMULAS:
+        raise ControllerError(f"Unknown formula {formula!r}; use one of {', '.join(FORMULAS)}.")
+    levels = _levels(tasks)
+    solve = _Solver(formula == "projection", damping * damping, threshold * threshold)
+    if bounds is None:
+        dq, _ = solve(levels, None, None)
+        return ComposedStep(dq, (), (1.0,) * len(levels))
+    lo, hi = _bounds(bounds, levels[0][0].shape[1])
+    return _sns(levels, lo, hi, solve)
+
+
+def pointwise_prediction(
+    tasks_or_jacobians: Sequence,
+    commands: Sequence[np.ndarray] | None = None,
+    *,
+    damping: float = DEFAULT_DAMPING,
+    threshold: float = DEFAULT_THRESHOLD,
+) -> float:
+    """The paper's point-wise estimate ‖N(J_i) Δq_j‖ / ‖Δq_j‖, generalised to a chain.
+
+    Items are highest priority first: Jacobians with their controllers' own ``commands``
+    Δq_k, or tasks ``(J_k, dx_k)``, whose commands default to Δq_k = J_k⁺ dx_k. Each lower
+    task k keeps the share r_k = ‖N(J_1..k-1) Δq_k‖ / ‖Δq_k‖ of its command that the
+    augmented nullspace of the tasks above lets through (1 if Δq_k ≈ 0); the chain's
+    estimate is the product of the r_k for k >= 2, in [0, 1]: 1 when the tasks are
+    decoupled, lower the more they conflict.
+    """
+    items = list(tasks_or_jacobians)
+    if commands is None:
+        levels = _levels(items)
+        jacobians = [J for J, *_ in levels]
+        commands = [damped_pinv(J, damping, threshold) @ dx for J, dx, *_ in levels]
+    else:
+        jacobians = [_matrix(_jacobian_of(item), "J") for item in items]
+        commands = [_vector(c, "command") for c in commands]
+        if len(commands) != len(jacobians):
+            raise ControllerError("Give one command per Jacobian.")
+        if any(c.shape[0] != J.shape[1] for c, J in zip(commands, jacobians, strict=True)):
+            raise ControllerError("Every command needs one entry per Jacobian column.")
+    if not jacobians:
+        raise ControllerError("A point-wise prediction needs at least one task.")
+    P = np.eye(jacobians[0].shape[1])
+    share = 1.0
+    for k, (J, dq) in enumerate(zip(jacobians, commands, strict=True)):
+        size = math.sqrt(dq @ dq)
+        if k and size > _TINY:
+            share *= float(np.linalg.norm(P @ dq)) / size
+        P = _shrink(P, J @ P, RANK_RCOND * _norm(J))
+    return min(1.0, max(0.0, share))
+
+
+# --- the recursion ---------------------------------------------------------------------
+
+
+class _Solver:
+    """The composition on a set of free joints; saturated joints stay at ``fixed``."""
+
+    __slots__ = ("projection", "lam2", "eps2")
+
+    def __init__(self, projection: bool, lam2: float, eps2: float) -> None:
+        self.projection, self.lam2, self.eps2 = projection, lam2, eps2
+
+    def __call__(self, levels, free, fixed):
+        """Return the step with every task at scale 1, and what :func:`_direction` needs.
+
+        ``free`` (bool, n) marks the joints still free and ``fixed`` holds the steps of the
+        saturated ones; both None means no joint is saturated (the fast path).
+        """
+        projection, lam2, eps2 = self.projection, self.lam2, self.eps2
+        last = len(levels) - 1
+        P = None if free is None else np.diag(free.astype(float))  # N_0 = W
+        dq = fixed
+        for k, (J, dx, tol, tol2) in enumerate(levels):
+            if projection:
+                # Δq_k = (J_k W)⁺ (dx_k - J_k Δq_sat), added as N_1..k-1 Δq_k.
+                A = J if free is None else J * free
+                U, h = _dls(A, tol2, lam2, eps2)
+                step = _apply(A, U, h, dx if fixed is None else dx - J @ fixed)
+                if k:
+                    step = P @ step
+            else:
+                # Δq_k = Δq_k-1 + (J_k N_1..k-1)⁺ (dx_k - J_k Δq_k-1).
+                A = J if P is None else J @ P
+                U, h = _dls(A, tol2, lam2, eps2)
+                step = _apply(A, U, h, dx if dq is None else dx - J @ dq)
+            dq = step if dq is None else dq + step
+            if k == last:
+                return dq, (A, U, h, P if projection and k else None, dx)
+            # N_1..k from J_k N_1..k-1, which is A except for projection's k >= 1.
+            P = _shrink(P, J @ P if projection and k else A, tol)
+        raise AssertionError("unreachable")
+
+
+def _direction(tail) -> np.ndarray:
+    """d(step)/d(scale of the last task): its own command, projected as in the step."""
+    A, U, h, P, dx = tail
+    b = _apply(A, U, h, dx)
+    return b if P is None else P @ b
+
+
+def _sns(levels, lo, hi, solve) -> ComposedStep:
+    """Saturation in the null space: see the module docstring."""
+    K, n = len(levels), lo.shape[0]
+    for L in range(K, 0, -1):
+        sub = levels[:L]
+        free = fixed = None
+        saturated: list[int] = []
+        best, best_scale, base_rank = None, -1.0, None
+        while True:
+            dq, tail = solve(sub, free, fixed)
+            over, under = dq - hi, lo - dq
+            excess = np.maximum(over, under)
+            worst = excess.max()
+            if worst <= _FEASIBLE:
+                return _step(dq, lo, hi, worst, saturated, K, L, 1.0)
+            b = _direction(tail)
+            scale = _max_scale(dq - b, b, lo, hi, free)
+            if scale > best_scale:
+                best, best_scale = (dq - (1.0 - scale) * b, tuple(saturated)), scale
+            if base_rank is None:
+                base_rank = _rank(sub, None)
+            j = int(np.argmax(excess))
+            pinned = np.ones(n, dtype=bool) if free is None else free.copy()
+            pinned[j] = False
+            if len(saturated) + 1 >= n or _rank(sub, pinned) < base_rank:
+                break
+            fixed = np.zeros(n) if fixed is None else fixed.copy()
+            fixed[j] = hi[j] if over[j] > 0 else lo[j]
+            free = pinned
+            saturated.append(j)
+        if best is not None:
+            return _step(best[0], lo, hi, 1.0, best[1], K, L, best_scale)
+    return ComposedStep(np.zeros(n), (), (0.0,) * K)
+
+
+def _step(dq, lo, hi, worst, saturated, K, L, scale) -> ComposedStep:
+    """Package a feasible step; the clip only removes rounding (<= _FEASIBLE)."""
+    scales = (1.0,) * (L - 1) + (float(scale),) + (0.0,) * (K - L)
+    return ComposedStep(np.clip(dq, lo, hi) if worst > 0 else dq, tuple(saturated), scales)
+
+
+def _max_scale(a, b, lo, hi, free) -> float:
+    """Largest s in [0, 1] with lo <= a + s b <= hi on the free joints; -1 if a is outside."""
+    if np.any(a > hi + _FEASIBLE) or np.any(a < lo - _FEASIBLE):
+        return -1.0
+    moving = np.abs(b) > _TINY
+    if free is not None:
+        moving &= free
+    if not moving.any():
+        return 1.0
+    room = np.where(b > 0, hi - a, lo - a)[moving] / b[moving]
+    return min(1.0, max(0.0, float(room.min())))
+
+
+def _rank(levels, free) -> int:
+    """Rank of the augmented Jacobian restricted to the free joints."""
+    J = np.vstack([J for J, *_ in levels])
+    return _row_basis(J if free is None else J * free, RANK_RCOND * _norm(J)).shape[1]
+
+
+# --- small linear algebra ----------------------------------------------------------------
+
+
+def _dls(J: np.ndarray, tol2: float, lam2: float, eps2: float):
+    """Factors ``(U, h)`` of the damped inverse ``J⁺ = Jᵀ U diag(h) Uᵀ``, from ``JJᵀ = U Σ² Uᵀ``.
+
+    ``h = 1/(σ² + λ(σ)²)`` with λ(σ)² = λ_max² (1 - σ²/ε²) below ε (see :func:`damped_pinv`),
+    and 0 where σ² <= ``tol2``. A single row returns ``U = None``.
+    """
+    if J.shape[0] == 1:
+        row = J[0]
+        w = np.array([row @ row])
+        U = None
+    else:
+        w, U, info = _syev(J @ J.T)
+        if info:
+            raise ControllerError("The eigen-decomposition of a task Gram matrix failed.")
+    wmin = w[0]  # ascending
+    if wmin > tol2 and (wmin >= eps2 or lam2 == 0.0):  # well conditioned: no damping
+        return U, 1.0 / w
+    den = w + lam2 * np.maximum(0.0, 1.0 - w / eps2) if lam2 > 0.0 and eps2 > 0.0 else w
+    return U, np.divide(1.0, den, out=np.zeros_like(w), where=w > tol2)
+
+
+def _apply(J: np.ndarray, U, h: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``J⁺ x`` from the factors of :func:`_dls`."""
+    if U is None:
+        return J[0] * (h[0] * x[0])
+    return (U @ (h * (x @ U))) @ J
+
+
+def _row_basis(M: np.ndarray, tol: float) -> np.ndarray:
+    """An orthonormal basis (n x r) of the row space of ``M``, by column-pivoted QR of Mᵀ.
+
+    Pivoting sorts |R_ii| downwards, so the rank is the count of |R_ii| > ``tol``.
+    """
+    qr, _, tau, _, info = _geqp3(M.T)
+    if info:
+        raise ControllerError("The QR factorisation of a task Jacobian failed.")
+    last = tau.shape[0] - 1
+    if abs(qr[last, last]) > tol:  # full rank, the usual case
+        return _orgqr(qr, tau)[0]
+    r = int(np.count_nonzero(np.abs(qr.diagonal()) > tol))
+    return _orgqr(qr[:, :r], tau[:r])[0] if r else qr[:, :0]
+
+
+def _shrink(P: np.ndarray | None, M: np.ndarray, tol: float) -> np.ndarray:
+    """``P - M⁺M`` for ``M = J P`` (P None: identity): the nullspace of one more task."""
+    Q = _row_basis(M, tol)
+    if P is None:
+        P = _eye(M.shape[1])
+    return P - Q @ Q.T if Q.shape[1] else P
+
+
+_ONE = np.ones((1, 1))
+_ONE.flags.writeable = False
+_EYES: dict[int, np.ndarray] = {}
+
+
+def _eye(n: int) -> np.ndarray:
+    """A cached, read-only identity (the projector of no task)."""
+    eye = _EYES.get(n)
+    if eye is None:
+        eye = _EYES[n] = np.eye(n)
+        eye.flags.writeable = False
+    return eye
+
+
+def _norm(J: np.ndarray) -> float:
+    return math.sqrt(np.vdot(J, J))
+
+
+# --- input checks ------------------------------------------------------------------------
+
+
+def _levels(tasks) -> list[tuple[np.ndarray, np.ndarray, float, float]]:
+    """Normalise tasks to ``(J, dx, projector tol, command tol²)``, checking them."""
+    levels = []
+    n = None
+    for k, task in enumerate(tasks):
+        try:
+            J, dx = task
+        except (TypeError, ValueError):
+            raise ControllerError(f"Task {k} must be a pair (J, dx).") from None
+        J = np.asarray(J, dtype=float)
+        dx = np.asarray(dx, dtype=float)
+        if J.ndim == 1:
+            J = J.reshape(1, -1)
+        if dx.ndim == 0:
+            dx = dx.reshape(1)
+        if n is None and J.ndim == 2:
+            n = J.shape[1]
+        if J.ndim != 2 or J.shape != (dx.shape[0] if dx.ndim == 1 else -1, n) or not n:
+            raise ControllerError(
+                f"Task {k} needs J of shape (m, n) and dx of shape (m,) with m >= 1 and the "
+                f"same n as task 0, got {J.shape} and {dx.shape}."
+            )
+        norm2 = float(np.vdot(J, J))
+        if not math.isfinite(norm2 + np.vdot(dx, dx)):
+            raise ControllerError(f"Task {k} has a NaN or infinite Jacobian or step.")
+        levels.append((J, dx, RANK_RCOND * math.sqrt(norm2), COMMAND_RCOND**2 * norm2))
+    if not levels:
+        raise ControllerError("Composing needs at least one task.")
+    return levels
+
+
+def _bounds(bounds, n: int) -> tuple[np.ndarray, np.ndarray]:
+    try:
+        lo, hi = bounds
+    except (TypeError, ValueError):
+        raise ControllerError("Step bounds must be a pair (lo, hi).") from None
+    lo = np.asarray(lo, dtype=float)
+    hi = np.asarray(hi, dtype=float)
+    if lo.shape != (n,) or hi.shape != (n,):
+        raise ControllerError(f"Step bounds need {n} entries each, one per Jacobian column.")
+    if not math.isfinite(lo @ lo + hi @ hi):
+        raise ControllerError("Step bounds contain NaN or infinite values.")
+    if lo.max() > 0.0 or hi.min() < 0.0:
+        raise ControllerError("Step bounds must allow the zero step (lo <= 0 <= hi).")
+    return lo, hi
+
+
+def _jacobian_of(item):
+    if isinstance(item, tuple) and len(item) == 2 and np.ndim(item[0]) == 2:
+        return item[0]
+    return item
+
+
+def _finite(a: np.ndarray, name: str) -> np.ndarray:
+    if not np.all(np.isfinite(a)):
+        raise ControllerError(f"{name} contains NaN or infinite values.")
+    return a
+
+
+def _vector(a, name: str) -> np.ndarray:
+    a = np.asarray(a, dtype=float)
+    if a.ndim != 1:
+        raise ControllerError(f"{name} must be a vector, got shape {a.shape}.")
+    return _finite(a, name)
+
+
+def _matrix(a, name: str) -> np.ndarray:
+    a = np.asarray(a, dtype=float)
+    if a.ndim == 1:
+        a = a[None, :]
+    if a.ndim != 2 or 0 in a.shape:
+        raise ControllerError(f"{name} must be a non-empty matrix, got shape {a.shape}.")
+    return _finite(a, name)

@@ -1,0 +1,1 @@
+"""Diagram builders: the station, walkout and assembly diagrams, batched walkout runners."""

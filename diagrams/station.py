@@ -1,0 +1,467 @@
+"""The station: Baxter, the work table and one piece of furniture in a discrete SAP plant.
+
+`build_station(scenario)` returns a `Station`, a Diagram with named ports:
+
+inputs
+  right_arm_desired_state, left_arm_desired_state   [q (7) rad, v (7) rad/s], s0..w2
+  right_gripper_position, left_gripper_position     finger opening [m], 0 closed .. 0.0208 open
+outputs
+  right_arm_state, left_arm_state                   measured [q, v], s0..w2
+  plant_state, body_poses, query_object, contact_results
+
+The grasp and connection welds are declared before Finalize, at canonical offsets, and
+`Station.CreateDefaultContext()` starts them inactive; `station.welds` switches them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.geometry import (
+    CollisionFilterDeclaration,
+    GeometrySet,
+    MeshcatVisualizer,
+    MeshcatVisualizerParams,
+    Role,
+)
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.multibody.plant import AddMultibodyPlant
+from pydrake.multibody.tree import BodyIndex
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import MatrixGain, Multiplexer
+
+from ccb.diagrams.scenario import Scenario
+from ccb.errors import ModelError, ScenarioError
+from ccb.models.baxter import (
+    FINGER_OPEN,
+    NEUTRAL_ARM_Q,
+    SIDES,
+    add_baxter,
+    arm_joint_names,
+    finger_joint_names,
+    gripper_frame_name,
+)
+from ccb.models.furniture import (
+    WORK_TABLE_URL,
+    FurnitureSpec,
+    add_furniture,
+    load_furniture,
+    make_parser,
+)
+
+# [m] half extents (x, y) of the work table's top in models/scene/work_table.sdf.
+WORK_TABLE_HALF_EXTENTS = (0.4, 0.9)
+
+
+@dataclass(frozen=True)
+class Weld:
+    """One declared weld constraint: frame P on body A coincides with frame Q on body B."""
+
+    name: str  # "grasp/right/column" or "connect/column/base"
+    id: object  # MultibodyConstraintId
+
+
+class Welds:
+    """Named grasp and connection welds of a station, switched in a context."""
+
+    def __init__(self, plant, welds: dict[str, Weld]):
+        self._plant = plant
+        self._welds = welds
+
+    @staticmethod
+    def grasp_name(side: str, part: str) -> str:
+        return f"grasp/{side}/{part}"
+
+    @staticmethod
+    def connection_name(part: str, target: str) -> str:
+        return f"connect/{part}/{target}"
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(self._welds)
+
+    def _weld(self, name: str) -> Weld:
+        try:
+            return self._welds[name]
+        except KeyError:
+            raise ModelError(f"the station declares no weld named {name!r}") from None
+
+    def set(self, context, name: str, active: bool) -> None:
+        """Activate or deactivate one weld in the plant's context (or any parent context)."""
+        plant_context = self._plant.GetMyMutableContextFromRoot(context)
+        self._plant.SetConstraintActiveStatus(plant_context, self._weld(name).id, active)
+
+    def is_active(self, context, name: str) -> bool:
+        plant_context = self._plant.GetMyContextFromRoot(context)
+        return self._plant.GetConstraintActiveStatus(plant_context, self._weld(name).id)
+
+    def active(self, context) -> tuple[str, ...]:
+        return tuple(n for n in self._welds if self.is_active(context, n))
+
+    def grasp(self, context, side: str, part: str, active: bool = True) -> None:
+        self.set(context, self.grasp_name(side, part), active)
+
+    def connect(self, context, part: str, target: str, active: bool = True) -> None:
+        self.set(context, self.connection_name(part, target), active)
+
+    def deactivate_all(self, context) -> None:
+        for name in self._welds:
+            self.set(context, name, False)
+
+
+class Station(Diagram):
+    """The station diagram, with handles on its plant, models, furniture and welds."""
+
+    def __init__(self, builder: DiagramBuilder, plant, scene_graph, baxter, parts, spec, welds):
+        super().__init__()
+        builder.BuildInto(self)
+        self.plant = plant
+        self.scene_graph = scene_graph
+        self.baxter = baxter  # ModelInstanceIndex
+        self.parts = parts  # part name -> ModelInstanceIndex
+        self.spec: FurnitureSpec = spec
+        self.welds: Welds = welds
+
+    def CreateDefaultContext(self):
+        """A default context with every weld inactive (Drake's default is active)."""
+        context = super().CreateDefaultContext()
+        self.welds.deactivate_all(context)
+        return context
+
+    def part_body(self, part: str):
+        if part not in self.parts:
+            raise ModelError(f"the station has no part {part!r}; it has {', '.join(self.parts)}")
+        (index,) = self.plant.GetBodyIndices(self.parts[part])
+        return self.plant.get_body(index)
+
+    def frame(self, part: str, name: str):
+        """A named frame (site or grasp) of a part."""
+        if not self.plant.HasFrameNamed(name, self.parts[part]):
+            raise ModelError(f"part {part!r} has no frame {name!r}")
+        return self.plant.GetFrameByName(name, self.parts[part])
+
+    def gripper_frame(self, side: str = "right"):
+        return self.plant.GetFrameByName(gripper_frame_name(side), self.baxter)
+
+
+def build_station(scenario: Scenario | None = None, meshcat=None) -> Station:
+    """Build the station of `scenario` (validated), with Meshcat visualisation when given."""
+    scenario = (scenario or Scenario()).validate()
+    spec = load_furniture(scenario.furniture)
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
+    parser = make_parser(plant)
+    baxter = add_baxter(
+        plant,
+        parser,
+        scenario.arm_kp,
+        scenario.arm_kd,
+        scenario.gripper_kp,
+        scenario.gripper_kd,
+    )
+    (table,) = parser.AddModels(url=WORK_TABLE_URL)
+    X_WT = RigidTransform([scenario.work_table_x, 0.0, scenario.work_table_height])
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("work_table", table), X_WT)
+    parts = add_furniture(plant, parser, spec)
+    _place_parts(plant, parts, spec, scenario)
+    welds = _declare_welds(plant, baxter, parts, spec)
+    plant.Finalize()
+    _filter_robot_collisions(plant, scene_graph, baxter)
+    _export_ports(builder, plant, baxter)
+    if meshcat is not None:
+        params = MeshcatVisualizerParams(role=Role.kIllustration, prefix="visual")
+        MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params)
+    station = Station(builder, plant, scene_graph, baxter, parts, spec, welds)
+    station.set_name(f"station_{spec.name}")
+    return station
+
+
+def sample_placement(
+    spec: FurnitureSpec,
+    scenario: Scenario,
+    anchors: dict[str, np.ndarray] | None = None,
+    table_half_extents=WORK_TABLE_HALF_EXTENTS,
+) -> dict[str, RigidTransform]:
+    """Seeded, collision-free planar poses X_WP of every part on the work table.
+
+    Each part's anchor, a point [m] in its frame (the grasp point of a free part, so that
+    the gripper can reach it; the origin of a jig), is drawn uniformly in the placement
+    bounds (the jig bounds for a jig) and, for a free part, in the reach disc; its yaw is
+    uniform in its range. A sample is rejected when its footprint circle
+    leaves the work table or comes within `clearance` of one already placed. Parts rest with
+    their part frame `rest_height` above the table surface.
+    """
+    rng = np.random.default_rng(scenario.seed)
+    p = scenario.placement
+    anchors = anchors or {}
+    half_table = np.asarray(table_half_extents)
+    table_xy = np.array([scenario.work_table_x, 0.0])
+    placed: list[tuple[np.ndarray, float]] = []
+    poses = {}
+    for part in spec.parts:
+        r = part.footprint_radius
+        anchor = np.asarray(anchors.get(part.name, np.zeros(2)))[:2]
+        x, y, yaw_range = (p.jig_x, p.jig_y, p.jig_yaw) if part.fixed else (p.x, p.y, p.yaw)
+        for _ in range(p.max_tries):
+            yaw = rng.uniform(*yaw_range)
+            c, s = np.cos(yaw), np.sin(yaw)
+            anchor_W = np.array([rng.uniform(*x), rng.uniform(*y)])
+            if not part.fixed and np.linalg.norm(anchor_W - p.reach_center) > p.reach_radius:
+                continue
+            xy = anchor_W - np.array([[c, -s], [s, c]]) @ anchor
+            on_table = np.all(np.abs(xy - table_xy) + r <= half_table)
+            if on_table and all(
+                np.linalg.norm(xy - xy_b) >= r + r_b + p.clearance for xy_b, r_b in placed
+            ):
+                break
+        else:
+            raise ScenarioError(
+                f"cannot place part {part.name!r} without overlap in {p.max_tries} tries; "
+                "widen the placement bounds"
+            )
+        placed.append((xy, r))
+        z = scenario.work_table_height + part.rest_height
+        poses[part.name] = RigidTransform(RollPitchYaw(0, 0, yaw), [xy[0], xy[1], z])
+    return poses
+
+
+def grasp_anchors(plant, parts, spec: FurnitureSpec) -> dict[str, np.ndarray]:
+    """The grasp point [m] of each free part in its part frame (before or after Finalize)."""
+    return {
+        part.name: plant.GetFrameByName("grasp", parts[part.name])
+        .GetFixedPoseInBodyFrame()
+        .translation()
+        for part in spec.free_parts
+    }
+
+
+def _place_parts(plant, parts, spec: FurnitureSpec, scenario: Scenario) -> None:
+    """Weld jig parts to the world; give free parts their default pose."""
+    anchors = grasp_anchors(plant, parts, spec)
+    for name, X_WP in sample_placement(spec, scenario, anchors).items():
+        (index,) = plant.GetBodyIndices(parts[name])
+        body = plant.get_body(index)
+        if spec.part(name).fixed:
+            plant.WeldFrames(plant.world_frame(), body.body_frame(), X_WP)
+        else:
+            plant.SetDefaultFloatingBaseBodyPose(body, X_WP)
+
+
+def _declare_welds(plant, baxter, parts, spec: FurnitureSpec) -> Welds:
+    """One weld per (gripper, free part) grasp and one per connection, at canonical offsets."""
+
+    def body_and_pose(frame):
+        return frame.body(), frame.GetFixedPoseInBodyFrame()
+
+    welds = {}
+    for side in SIDES:
+        gripper = _pose_on_moving_body(
+            plant, plant.GetFrameByName(gripper_frame_name(side), baxter)
+        )
+        for part in spec.free_parts:
+            grasp = plant.GetFrameByName("grasp", parts[part.name])
+            name = Welds.grasp_name(side, part.name)
+            welds[name] = Weld(name, plant.AddWeldConstraint(*gripper, *body_and_pose(grasp)))
+    for c in spec.connections:
+        target = plant.GetFrameByName(c.target_site, parts[c.target])
+        site = plant.GetFrameByName(c.part_site, parts[c.part])
+        name = Welds.connection_name(c.part, c.target)
+        welds[name] = Weld(
+            name, plant.AddWeldConstraint(*body_and_pose(target), *body_and_pose(site))
+        )
+    return Welds(plant, welds)
+
+
+def _pose_on_moving_body(plant, frame):
+    """(body, X_BF): `frame` expressed on the nearest body up its chain of weld joints.
+
+    SAP sizes a weld constraint's near-rigid stiffness from the bodies' masses; on the
+    0.1 g `right_gripper` body it sags by millimetres under a part, on the wrist it does not.
+    """
+    from pydrake.multibody.tree import WeldJoint
+
+    body, X_BF = frame.body(), frame.GetFixedPoseInBodyFrame()
+    inboard = {
+        plant.get_joint(j).child_body().index(): plant.get_joint(j) for j in plant.GetJointIndices()
+    }
+    while (joint := inboard.get(body.index())) is not None and isinstance(joint, WeldJoint):
+        X_PJ = joint.frame_on_parent().GetFixedPoseInBodyFrame()
+        X_CJ = joint.frame_on_child().GetFixedPoseInBodyFrame()
+        X_BF = X_PJ.multiply(joint.X_FM()).multiply(X_CJ.inverse()).multiply(X_BF)
+        body = joint.parent_body()
+    return body, X_BF
+
+
+def _filter_robot_collisions(plant, scene_graph, baxter) -> None:
+    """Exclude robot-robot pairs that touch at the zero or the neutral pose.
+
+    Drake already filters bodies joined by a joint. Baxter's collision cylinders also overlap
+    non-adjacent neighbours (the shoulder and the torso, say) in every pose; only those
+    always-touching pairs are filtered, so real self-collision is still detected.
+    """
+    context = plant.CreateDefaultContext()
+    robot_geometries = set()
+    for index in plant.GetBodyIndices(baxter):
+        robot_geometries.update(plant.GetCollisionGeometriesForBody(plant.get_body(index)))
+    pairs = set()
+    sg_context = scene_graph.CreateDefaultContext()
+    for q_arm in (np.zeros(7), np.array(NEUTRAL_ARM_Q)):
+        _set_arm_positions(plant, context, baxter, q_arm)
+        scene_graph.get_source_pose_port(plant.get_source_id()).FixValue(
+            sg_context, plant.get_geometry_pose_output_port().Eval(context)
+        )
+        query = scene_graph.get_query_output_port().Eval(sg_context)
+        for pair in query.ComputePointPairPenetration():
+            if pair.id_A in robot_geometries and pair.id_B in robot_geometries:
+                pairs.add((pair.id_A, pair.id_B))
+    manager = scene_graph.collision_filter_manager()
+    for side in SIDES:
+        # A gripper's fingers, tips and base never meet but through the mimic coupler; their
+        # boxes touch at the knuckles in every opening.
+        g = side[0]
+        names = [f"{side}_gripper_base_link"] + [
+            f"{g}_gripper_{f}_finger{t}" for f in "lr" for t in ("", "_tip")
+        ]
+        ids = [
+            i for n in names for i in plant.GetCollisionGeometriesForBody(plant.GetBodyByName(n))
+        ]
+        manager.Apply(CollisionFilterDeclaration().ExcludeWithin(GeometrySet(ids)))
+    for a, b in pairs:
+        manager.Apply(CollisionFilterDeclaration().ExcludeBetween(GeometrySet(a), GeometrySet(b)))
+
+
+def _set_arm_positions(plant, context, baxter, q_arm) -> None:
+    for side in SIDES:
+        for name, q in zip(arm_joint_names(side), q_arm, strict=True):
+            plant.GetJointByName(name, baxter).set_angle(context, q)
+
+
+def _export_ports(builder: DiagramBuilder, plant, baxter) -> None:
+    """Map the per-arm ports onto the plant's desired-state and state vectors."""
+    actuated = [plant.get_joint_actuator(i).joint() for i in plant.GetJointActuatorIndices(baxter)]
+    n_act = len(actuated)
+    inputs = [(side, arm_joint_names(side)) for side in SIDES]
+    # Multiplexed input u = [right q, right v, left q, left v, right opening, left opening].
+    mux = builder.AddSystem(Multiplexer([14, 14, 1, 1]))
+    D = np.zeros((2 * n_act, 30))
+    for k, joint in enumerate(actuated):
+        for s, (side, names) in enumerate(inputs):
+            if joint.name() in names:
+                j = names.index(joint.name())
+                D[k, 14 * s + j] = 1.0  # q_d
+                D[n_act + k, 14 * s + 7 + j] = 1.0  # v_d
+            for finger, sign in zip(finger_joint_names(side), (1.0, -1.0), strict=True):
+                if joint.name() == finger:
+                    D[k, 28 + s] = sign  # opening -> (+w, -w), the URDF's mimic
+    gain = builder.AddSystem(MatrixGain(D))
+    builder.Connect(mux.get_output_port(), gain.get_input_port())
+    builder.Connect(gain.get_output_port(), plant.get_desired_state_input_port(baxter))
+    for s, side in enumerate(SIDES):
+        builder.ExportInput(mux.get_input_port(s), f"{side}_arm_desired_state")
+        builder.ExportInput(mux.get_input_port(2 + s), f"{side}_gripper_position")
+        joints = [plant.GetJointByName(n, baxter).index() for n in arm_joint_names(side)]
+        selector = builder.AddSystem(MatrixGain(plant.MakeStateSelectorMatrix(joints)))
+        selector.set_name(f"{side}_arm_state_selector")
+        builder.Connect(plant.get_state_output_port(), selector.get_input_port())
+        builder.ExportOutput(selector.get_output_port(), f"{side}_arm_state")
+    builder.ExportOutput(plant.get_state_output_port(), "plant_state")
+    builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
+    builder.ExportOutput(plant.get_contact_results_output_port(), "contact_results")
+    builder.ExportOutput(_scene_graph_query_port(builder, plant), "query_object")
+
+
+def _scene_graph_query_port(builder, plant):
+    for system in builder.GetSystems():
+        if system.get_name() == "scene_graph":
+            return system.get_query_output_port()
+    raise ModelError("the station has no scene graph")
+
+
+def hold_inputs(station: Station, context, q_right=None, q_left=None, opening=FINGER_OPEN):
+    """Fix every station input so that both arms hold a pose and the grippers an opening."""
+    for side, q in (("right", q_right), ("left", q_left)):
+        q = np.array(NEUTRAL_ARM_Q if q is None else q, dtype=float)
+        station.GetInputPort(f"{side}_arm_desired_state").FixValue(context, np.r_[q, 0 * q])
+        station.GetInputPort(f"{side}_gripper_position").FixValue(context, [opening])
+
+
+def arm_positions(station: Station, context, side: str = "right") -> np.ndarray:
+    """Measured arm joint angles [rad], s0..w2."""
+    return station.GetOutputPort(f"{side}_arm_state").Eval(context)[:7].copy()
+
+
+def station_report(station: Station, context) -> dict:
+    """Bodies, site and grasp frames and world poses of the parts, as plain JSON data."""
+    plant = station.plant
+    plant_context = plant.GetMyContextFromRoot(context)
+
+    def pose(X: RigidTransform) -> dict:
+        return {
+            "xyz": X.translation().tolist(),
+            "rpy": RollPitchYaw(X.rotation()).vector().tolist(),
+        }
+
+    parts = {}
+    for name, model in station.parts.items():
+        body = station.part_body(name)
+        frames = {
+            f.name(): pose(f.CalcPoseInWorld(plant_context))
+            for f in (plant.get_frame(i) for i in plant.GetFrameIndices(model))
+            if f.name() == "grasp" or "conn_site" in f.name()
+        }
+        parts[name] = {
+            "body": body.name(),
+            "fixed": station.spec.part(name).fixed,
+            "mass_kg": body.default_mass(),
+            "pose": pose(body.EvalPoseInWorld(plant_context)),
+            "frames": frames,
+        }
+    return {
+        "furniture": station.spec.name,
+        "bodies": [plant.get_body(BodyIndex(i)).name() for i in range(plant.num_bodies())],
+        "parts": parts,
+        "welds": list(station.welds.names),
+    }
+
+
+def run_station(scenario: Scenario, duration: float = 2.0, record=None) -> dict:
+    """Build the station, hold both arms still for `duration` [s], optionally record it."""
+    import time
+
+    from pydrake.systems.analysis import Simulator
+
+    from ccb.diagrams.recording import find_visualizer, start_meshcat, write_recording
+
+    if not (duration > 0 and math.isfinite(duration)):
+        raise ScenarioError(f"the duration must be positive, not {duration!r}")
+    meshcat = start_meshcat() if record else None
+    started = time.perf_counter()
+    station = build_station(scenario, meshcat)
+    build_s = time.perf_counter() - started
+    context = station.CreateDefaultContext()
+    hold_inputs(station, context)
+    simulator = Simulator(station, context)
+    visualizer = find_visualizer(station)
+    if visualizer is not None:
+        visualizer.StartRecording(False)
+    simulator.Initialize()
+    started = time.perf_counter()
+    simulator.AdvanceTo(duration)
+    sim_wall_s = time.perf_counter() - started
+    dt = scenario.plant_config.time_step
+    report = station_report(station, context)
+    q = {side: arm_positions(station, context, side) for side in SIDES}
+    report.update(
+        scenario={"seed": scenario.seed, "time_step": dt},
+        build_s=build_s,
+        duration_s=duration,
+        sim_wall_s=sim_wall_s,
+        step_us=1e6 * sim_wall_s / max(1, round(duration / dt)),
+        arm_hold_error_rad=max(float(np.abs(q[s] - NEUTRAL_ARM_Q).max()) for s in SIDES),
+    )
+    if record:
+        report["recording"] = str(record)
+        report["recording_bytes"] = write_recording(meshcat, visualizer, record)
+    return report

@@ -1,0 +1,1 @@
+"""Model files and their loaders: Baxter, furniture SDFormat files, scenario YAML."""

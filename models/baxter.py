@@ -1,0 +1,258 @@
+"""Baxter from `example-robot-data`, made loadable by Drake.
+
+The URDF ships Collada (`.dae`) meshes, which Drake cannot read: the two DAE collision
+meshes fail a SceneGraph build and DAE visuals are dropped. At first use we convert every
+mesh to OBJ (visuals decimated, so that a Meshcat recording stays small), rewrite the URDF to
+point at them, and keep both in a cache directory. The cache is built in a temporary
+directory and renamed into place, so concurrent first uses never see a half-written cache,
+and it is rebuilt whenever its manifest is missing or does not match its files.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import shutil
+import sys
+import tempfile
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+
+from ccb.errors import ModelError
+
+ARM_JOINT_SUFFIXES = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
+SIDES = ("right", "left")
+# Baxter's neutral pose [rad] (Rethink's "untuck" pose), per arm in s0..w2 order.
+NEUTRAL_ARM_Q = (0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0)
+# Finger joint travel [m]: 0 is closed, FINGER_OPEN is fully open.
+FINGER_OPEN = 0.020833
+_CACHE_FORMAT = 2  # bump when the conversion below changes
+_VISUAL_MAX_FACES = 1500  # per visual mesh, after decimation
+_URDF_PACKAGE = "package://example-robot-data/robots/baxter_description/"
+
+
+def arm_joint_names(side: str) -> tuple[str, ...]:
+    """The seven arm joints of one side, shoulder to wrist: `right_s0` ... `right_w2`."""
+    _check_side(side)
+    return tuple(f"{side}_{s}" for s in ARM_JOINT_SUFFIXES)
+
+
+def finger_joint_names(side: str) -> tuple[str, str]:
+    """The two prismatic finger joints of one side's electric gripper."""
+    _check_side(side)
+    g = side[0]
+    return (f"{g}_gripper_l_finger_joint", f"{g}_gripper_r_finger_joint")
+
+
+def gripper_frame_name(side: str) -> str:
+    """The end-effector frame between the fingertips: z out of the gripper, y along the fingers."""
+    _check_side(side)
+    return f"{side}_gripper"
+
+
+def _check_side(side: str) -> None:
+    if side not in SIDES:
+        raise ModelError(f"unknown arm side {side!r}; choose 'right' or 'left'")
+
+
+def description_dir() -> Path:
+    """The installed `baxter_description` folder of example-robot-data."""
+    rel = Path("cmeel.prefix/share/example-robot-data/robots/baxter_description")
+    for entry in map(Path, sys.path):
+        if (entry / rel / "urdf" / "baxter.urdf").is_file():
+            return entry / rel
+    raise ModelError("cannot find Baxter's URDF: install the package 'example-robot-data'")
+
+
+def cache_root() -> Path:
+    """Where converted models live: $CCB_CACHE_DIR, else $XDG_CACHE_HOME/ccb, else ~/.cache/ccb."""
+    if env := os.environ.get("CCB_CACHE_DIR"):
+        return Path(env)
+    xdg = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(xdg) / "ccb"
+
+
+@dataclass(frozen=True)
+class BaxterModel:
+    """The converted model: the rewritten URDF and facts read off it."""
+
+    urdf: Path
+    base_height: float  # [m] height of the `base` frame that stands the pedestal on the floor
+    effort_limits: dict[str, float]  # [N m] of each arm joint, from the URDF
+
+
+@cache
+def baxter_model() -> BaxterModel:
+    """The cached Drake-ready Baxter, converting it first if needed."""
+    src = description_dir()
+    key = hashlib.sha256(f"{_CACHE_FORMAT}:{src.resolve()}".encode()).hexdigest()[:12]
+    target = cache_root() / f"baxter-{key}"
+    manifest = _read_manifest(target)
+    if manifest is None:
+        _build_cache(src, target)
+        manifest = _read_manifest(target)
+        if manifest is None:
+            raise ModelError(f"the Baxter model cache at {target} could not be built")
+    return BaxterModel(
+        urdf=target / "baxter.urdf",
+        base_height=manifest["base_height"],
+        effort_limits=manifest["effort_limits"],
+    )
+
+
+def _read_manifest(target: Path) -> dict | None:
+    """The cache's manifest, or None when it is missing, unreadable or its files do not match."""
+    try:
+        manifest = json.loads((target / "manifest.json").read_text())
+        for rel, size in manifest["files"].items():
+            if (target / rel).stat().st_size != size:
+                return None
+        return manifest
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _build_cache(src: Path, target: Path) -> None:
+    """Convert into a temporary sibling directory, then rename it into place atomically."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=target.name + ".tmp-", dir=target.parent))
+    try:
+        urdf_text = (src / "urdf" / "baxter.urdf").read_text()
+        collision_meshes = _collision_mesh_paths(urdf_text)
+        files: dict[str, int] = {}
+        mesh_bounds: dict[str, np.ndarray] = {}
+        for dae in sorted(
+            re.findall(re.escape(_URDF_PACKAGE) + r"(meshes/[^\"]+\.DAE)", urdf_text)
+        ):
+            if dae in mesh_bounds:
+                continue
+            obj_rel = dae[: -len(".DAE")] + ".obj"
+            mesh_bounds[dae] = _convert(
+                src / dae, tmp / obj_rel, decimate=dae not in collision_meshes
+            )
+            files[obj_rel] = (tmp / obj_rel).stat().st_size
+        # The head is not used: fix its pan joint so that nothing in the robot is unactuated.
+        urdf_text = urdf_text.replace(
+            'name="head_pan" type="revolute"', 'name="head_pan" type="fixed"'
+        )
+        urdf_out = re.sub(
+            re.escape(_URDF_PACKAGE) + r"(meshes/[^\"]+)\.DAE",
+            lambda m: str(target / (m.group(1) + ".obj")),
+            urdf_text,
+        )
+        (tmp / "baxter.urdf").write_text(urdf_out)
+        files["baxter.urdf"] = len(urdf_out.encode())
+        # The pedestal mesh hangs below `base`; its lowest point [m] must touch the floor.
+        base_height = -float(mesh_bounds["meshes/base/pedestal_link_collision.DAE"][0, 2])
+        manifest = {
+            "format": _CACHE_FORMAT,
+            "source": str(src),
+            "base_height": base_height,
+            "effort_limits": _arm_effort_limits(urdf_text),
+            "files": files,
+        }
+        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=1))
+        try:
+            os.rename(tmp, target)
+        except OSError:
+            # Another process won the race, or a corrupt cache is in the way: keep a good one.
+            if _read_manifest(target) is None:
+                stale = target.with_name(target.name + f".stale-{os.getpid()}")
+                os.rename(target, stale)
+                os.rename(tmp, target)
+                shutil.rmtree(stale, ignore_errors=True)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _collision_mesh_paths(urdf_text: str) -> set[str]:
+    root = ET.fromstring(urdf_text)
+    paths = set()
+    for mesh in root.iterfind(".//collision/geometry/mesh"):
+        paths.add(mesh.get("filename").removeprefix(_URDF_PACKAGE))
+    return paths
+
+
+def _arm_effort_limits(urdf_text: str) -> dict[str, float]:
+    root = ET.fromstring(urdf_text)
+    names = {n for side in SIDES for n in arm_joint_names(side)}
+    return {
+        j.get("name"): float(j.find("limit").get("effort"))
+        for j in root.iterfind("joint")
+        if j.get("name") in names
+    }
+
+
+def _convert(dae: Path, obj: Path, decimate: bool) -> np.ndarray:
+    """Write one DAE mesh as OBJ; returns its axis-aligned bounds [m] (2 x 3)."""
+    import fast_simplification
+    import trimesh
+
+    mesh = trimesh.load(dae, force="mesh")
+    if not decimate:
+        mesh = mesh.convex_hull  # Drake collides with a mesh's convex hull anyway
+    elif len(mesh.faces) > _VISUAL_MAX_FACES:
+        reduction = 1.0 - _VISUAL_MAX_FACES / len(mesh.faces)
+        points, faces = fast_simplification.simplify(mesh.vertices, mesh.faces, reduction)
+        mesh = trimesh.Trimesh(points, faces, process=False)
+    obj.parent.mkdir(parents=True, exist_ok=True)
+    mesh.export(obj, file_type="obj", include_normals=False, include_texture=False)
+    return np.asarray(mesh.bounds)
+
+
+def add_baxter(plant, parser, kp: float, kd: float, gripper_kp: float, gripper_kd: float):
+    """Add Baxter standing on the floor, with PD-controlled arms and grippers, before Finalize.
+
+    Adds the 14 arm actuators the URDF lacks (its only transmissions are the grippers'),
+    gives every actuator implicit PD gains (`kp` [N m/rad], `kd` [N m s/rad] for the arms,
+    `gripper_kp` [N/m], `gripper_kd` [N s/m] for the fingers), disables gravity on the robot
+    (it stands in for Baxter's own gravity compensation) and sets the neutral pose, fingers
+    open, as the default. Returns the model instance.
+    """
+    from pydrake.math import RigidTransform
+    from pydrake.multibody.tree import JointActuatorIndex, PdControllerGains
+
+    model = baxter_model()
+    (baxter,) = parser.AddModels(str(model.urdf))
+    plant.WeldFrames(
+        plant.world_frame(),
+        plant.GetFrameByName("base", baxter),
+        RigidTransform([0.0, 0.0, model.base_height]),
+    )
+    plant.set_gravity_enabled(baxter, False)
+    # The URDF's transmissions gave the fingers their actuators already.
+    finger_gains = PdControllerGains(p=gripper_kp, d=gripper_kd)
+    for i in range(plant.num_actuators()):
+        plant.get_joint_actuator(JointActuatorIndex(i)).set_controller_gains(finger_gains)
+    for side in SIDES:
+        for name, q0 in zip(arm_joint_names(side), NEUTRAL_ARM_Q, strict=True):
+            joint = plant.GetJointByName(name, baxter)
+            joint.set_default_angle(q0)
+            actuator = plant.AddJointActuator(name, joint, model.effort_limits[name])
+            actuator.set_controller_gains(PdControllerGains(p=kp, d=kd))
+        for name, sign in zip(finger_joint_names(side), (1.0, -1.0), strict=True):
+            plant.GetJointByName(name, baxter).set_default_translation(sign * FINGER_OPEN)
+    return baxter
+
+
+def baxter_control_plant(side: str = "right"):
+    """A Baxter-only plant for kinematics (no furniture, no scene graph), finalized.
+
+    Like the `manipulation` package's controller plant: controllers and IK compute poses and
+    Jacobians on it, never on the simulated station. Returns (plant, arm joint indices).
+    """
+    from pydrake.multibody.parsing import Parser
+    from pydrake.multibody.plant import MultibodyPlant
+
+    plant = MultibodyPlant(time_step=0.0)
+    add_baxter(plant, Parser(plant), kp=1.0, kd=1.0, gripper_kp=1.0, gripper_kd=1.0)
+    plant.Finalize()
+    joints = tuple(plant.GetJointByName(n).index() for n in arm_joint_names(side))
+    return plant, joints

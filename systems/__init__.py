@@ -1,0 +1,1 @@
+"""Drake LeafSystems: controllers, nullspace composition, supervisor, connection monitor."""
