@@ -60,11 +60,55 @@ def _run_station(args) -> dict:
     return report
 
 
+def _positive_int(text: str) -> int:
+    value = _non_negative_int(text)
+    if value == 0:
+        raise argparse.ArgumentTypeError("expected a positive integer, got 0")
+    return value
+
+
+def _add_compose(sub) -> None:
+    p = sub.add_parser("compose", help="run one composition of controllers in the station")
+    p.add_argument("--furniture", default="swivel_chair", help="swivel_chair or table")
+    p.add_argument("--action", default="insert", help="a connect action: insert or screw")
+    p.add_argument("--composition", required=True, help='e.g. "pos ◁ rot" (or "pos <| rot")')
+    p.add_argument("--part", help="the held part (default: column for insert, leg0 for screw)")
+    p.add_argument("--seed", type=_non_negative_int, default=0)
+    p.add_argument("--steps", type=_positive_int, default=300, help="controller updates, at most")
+    p.add_argument("--scenario", type=Path, help="scenario YAML (flags override it)")
+    p.add_argument("--record", type=Path, help="write a Meshcat HTML recording here")
+    p.add_argument("--json", type=Path, help="write the run's potentials and outcome here")
+    p.set_defaults(run=_run_compose)
+
+
+def _run_compose(args) -> dict:
+    from ccb.composition import Composition
+    from ccb.diagrams.compose import run_compose
+    from ccb.diagrams.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario, furniture=args.furniture, seed=args.seed)
+    composition = Composition.parse(args.composition)
+    r = run_compose(
+        scenario, args.action, composition, steps=args.steps, part=args.part, record=args.record
+    )
+    outcome = "met" if r["met"] else "bad progress" if r["bad_progress"] else "partial"
+    potentials = ", ".join(f"{n} {v:.3g}" for n, v in r["potentials"].items())
+    print(
+        f"{r['composition']} ({args.action} {r['part']} into {r['target']}, seed {args.seed}): "
+        f"{outcome} after {r['updates']} updates, φ̃ {potentials}; "
+        f"{r['sim_s']:.1f} s simulated in {r['wall_s']:.1f} s"
+    )
+    if args.record:
+        print(f"recording: {args.record} ({r['recording_bytes'] / 1e6:.1f} MB)")
+    return r
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="ccb", description=__doc__.splitlines()[0])
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     sub = parser.add_subparsers(dest="verb", required=True, parser_class=_Parser)
     _add_station(sub)
+    _add_compose(sub)
     return parser
 
 

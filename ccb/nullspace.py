@@ -42,19 +42,28 @@ IEEE T-RO 2015), adapted to the recursive projection. :func:`step_bounds` turns 
 limits (less a margin) and velocity limits into per-joint bounds ``lo <= Δq <= hi`` that
 always contain 0. :func:`compose` then
 
-1. composes all tasks; if the step is within bounds it is returned as is;
-2. otherwise saturates the most-violating joint at the bound it broke: the joint leaves
-   every task Jacobian (its column is zeroed, ``N_0 = W`` is the free-joint selector) and
-   its fixed motion is charged to every task (``dx_k - J_k Δq_sat``); it recomposes and
-   repeats while the free joints keep the rank of the augmented Jacobian, i.e. while the
-   saturation still lets every task be met;
-3. when saturation can no longer keep the tasks, it takes the largest scale s in [0, 1] of
-   the lowest-priority task that fits the bounds, over the saturation sets tried; if none
-   fits even at s = 0, it gives that task up and starts again with the tasks above it.
+1. composes all tasks; if the step is within bounds it is returned as is (the fast path);
+2. otherwise saturates the most critical joint at the bound it breaks: the first joint to
+   leave its bounds as the lowest task is scaled up from 0 (Flacco's choice; the largest
+   overshoot if even s = 0 does not fit). The joint leaves every task Jacobian (its
+   column is zeroed, ``N_0 = W`` selects the free joints) and its fixed motion is charged
+   to every task (``dx_k - J_k Δq_sat``). It recomposes and repeats until the step fits;
+3. at each pass it also records the largest scale s in [0, 1] of the lowest task that
+   fits (the higher tasks stay whole). While the free joints keep the augmented rank the
+   tasks are met exactly and a fitting step ends the search. Past that point the lowest
+   task is met in least squares only, and saturation goes on only while the tasks above
+   keep their rank; of the recorded steps, the one with the smallest residual of the
+   lowest task wins. If none fits even at s = 0, that task is given up (scale 0) and the
+   search starts again with the tasks above it.
 
-A naive clip of the composed step loses the clipped joint's share of every task and the
-other joints never take it over; SNS hands it to the free joints, which is what lets
-pos + rot converge when a limit is active. The result is :class:`ComposedStep`.
+Step 3's least-squares branch is a small departure from SNS, which only scales: a scaled
+step keeps the task's direction but is 0 whenever the free joints cannot produce that
+direction, and the gradient loop then stalls at the limit; the least-squares step still
+descends. A naive clip of the composed step drops the clipped joint's share of every task
+and no other joint takes it over: near a limit the error then shrinks only by the share
+the nullspace gives that joint (1 - g·n_i² per update for gain g and nullspace vector n),
+so a 300-update walkout stalls. SNS hands the share to the free joints. The result is a
+:class:`ComposedStep`.
 """
 
 from __future__ import annotations
@@ -121,10 +130,10 @@ def step_bounds(
     further out, so 0 is always allowed and the result never leaves [q_lo, q_hi].
     """
     q, q_lo, q_hi = (_vector(a, name) for a, name in ((q, "q"), (q_lo, "q_lo"), (q_hi, "q_hi")))
-    v = np.broadcast_to(_finite(np.asarray(v_max, dtype=float), "v_max"), q.shape)
-    if not q.shape == q_lo.shape == q_hi.shape:
-        raise ControllerError("q, q_lo and q_hi must have the same length.")
-    if np.any(q_lo > q_hi) or np.any(v < 0) or not dt > 0 or not margin >= 0:
+    v = _finite(np.asarray(v_max, dtype=float), "v_max")
+    if not q.shape == q_lo.shape == q_hi.shape or v.ndim > 1 or v.size not in (1, q.size):
+        raise ControllerError("q, q_lo, q_hi (and v_max, unless a scalar) need one entry a joint.")
+    if np.any(q_lo > q_hi) or np.any(v < 0) or not 0 < dt < math.inf or not margin >= 0:
         raise ControllerError("Limits need q_lo <= q_hi, v_max >= 0, dt > 0 and margin >= 0.")
     reach = v * dt
     lo = np.maximum(-reach, np.minimum(0.0, q_lo + margin - q))
@@ -145,8 +154,9 @@ def damped_pinv(
     defaults that is 1.15/(2 λ_max). ``damping = 0`` gives the exact pseudo-inverse.
     """
     J = _matrix(J, "J")
-    U, h = _dls(J, (COMMAND_RCOND * _norm(J)) ** 2, damping * damping, threshold * threshold)
-    return J.T @ (h[:, None] * U.T) if U is None else J.T @ (U * h) @ U.T
+    _check_damping(damping, threshold)
+    U, d = _dls(J, (COMMAND_RCOND * _norm(J)) ** 2, damping * damping, threshold * threshold)
+    return J.T / d if U is None else J.T @ (U / d) @ U.T
 
 
 def nullspace_projector(J: np.ndarray, rcond: float = RANK_RCOND) -> np.ndarray:
@@ -189,6 +199,7 @@ def compose(
     """
     if formula not in FORMULAS:
         raise ControllerError(f"Unknown formula {formula!r}; use one of {', '.join(FORMULAS)}.")
+    _check_damping(damping, threshold)
     levels = _levels(tasks)
     solve = _Solver(formula == "projection", damping * damping, threshold * threshold)
     if bounds is None:
@@ -228,6 +239,8 @@ def pointwise_prediction(
             raise ControllerError("Every command needs one entry per Jacobian column.")
     if not jacobians:
         raise ControllerError("A point-wise prediction needs at least one task.")
+    if len({J.shape[1] for J in jacobians}) > 1:
+        raise ControllerError("All Jacobians need the same number of joint columns.")
     P = np.eye(jacobians[0].shape[1])
     share = 1.0
     for k, (J, dq) in enumerate(zip(jacobians, commands, strict=True)):
@@ -263,18 +276,18 @@ class _Solver:
             if projection:
                 # Δq_k = (J_k W)⁺ (dx_k - J_k Δq_sat), added as N_1..k-1 Δq_k.
                 A = J if free is None else J * free
-                U, h = _dls(A, tol2, lam2, eps2)
-                step = _apply(A, U, h, dx if fixed is None else dx - J @ fixed)
+                U, d = _dls(A, tol2, lam2, eps2)
+                step = _apply(A, U, d, dx if fixed is None else dx - J @ fixed)
                 if k:
                     step = P @ step
             else:
                 # Δq_k = Δq_k-1 + (J_k N_1..k-1)⁺ (dx_k - J_k Δq_k-1).
                 A = J if P is None else J @ P
-                U, h = _dls(A, tol2, lam2, eps2)
-                step = _apply(A, U, h, dx if dq is None else dx - J @ dq)
+                U, d = _dls(A, tol2, lam2, eps2)
+                step = _apply(A, U, d, dx if dq is None else dx - J @ dq)
             dq = step if dq is None else dq + step
             if k == last:
-                return dq, (A, U, h, P if projection and k else None, dx)
+                return dq, (A, U, d, P if projection and k else None, dx)
             # N_1..k from J_k N_1..k-1, which is A except for projection's k >= 1.
             P = _shrink(P, J @ P if projection and k else A, tol)
         raise AssertionError("unreachable")
@@ -282,79 +295,116 @@ class _Solver:
 
 def _direction(tail) -> np.ndarray:
     """d(step)/d(scale of the last task): its own command, projected as in the step."""
-    A, U, h, P, dx = tail
-    b = _apply(A, U, h, dx)
+    A, U, d, P, dx = tail
+    b = _apply(A, U, d, dx)
     return b if P is None else P @ b
 
 
 def _sns(levels, lo, hi, solve) -> ComposedStep:
     """Saturation in the null space: see the module docstring."""
-    K, n = len(levels), lo.shape[0]
+    K = len(levels)
+    first = solve(levels, None, None)
+    if (first[0] - hi).max() <= 0.0 and (lo - first[0]).max() <= 0.0:  # the fast path
+        return ComposedStep(first[0], (), (1.0,) * K)
     for L in range(K, 0, -1):
-        sub = levels[:L]
-        free = fixed = None
-        saturated: list[int] = []
-        best, best_scale, base_rank = None, -1.0, None
-        while True:
-            dq, tail = solve(sub, free, fixed)
-            over, under = dq - hi, lo - dq
-            excess = np.maximum(over, under)
-            worst = excess.max()
-            if worst <= _FEASIBLE:
-                return _step(dq, lo, hi, worst, saturated, K, L, 1.0)
-            b = _direction(tail)
-            scale = _max_scale(dq - b, b, lo, hi, free)
-            if scale > best_scale:
-                best, best_scale = (dq - (1.0 - scale) * b, tuple(saturated)), scale
-            if base_rank is None:
-                base_rank = _rank(sub, None)
+        found = _saturate(levels[:L], lo, hi, solve, first if L == K else None)
+        if found is not None:
+            dq, saturated, scale = found
+            scales = (1.0,) * (L - 1) + (scale,) + (0.0,) * (K - L)
+            return ComposedStep(np.clip(dq, lo, hi), saturated, scales)
+    return ComposedStep(np.zeros(lo.shape[0]), (), (0.0,) * K)
+
+
+def _saturate(levels, lo, hi, solve, first=None):
+    """SNS with the last of ``levels`` as the task to scale: ``(dq, saturated, scale)``.
+
+    ``first`` is the unsaturated solve if known. The scale of a task met in least squares
+    only is the share of its target it achieves, ``(J Δq · dx) / ‖dx‖²``. Returns None when
+    no step within bounds keeps the tasks above it.
+    """
+    n = lo.shape[0]
+    J_last, dx_last = levels[-1][0], levels[-1][1]
+    free = fixed = ranks = None
+    saturated: list[int] = []
+    exact = True  # the free joints can still meet every task exactly
+    candidates = []  # (residual of the last task, dq, saturated, scale)
+    while True:
+        dq, tail = first or solve(levels, free, fixed)
+        first = None
+        over, under = dq - hi, lo - dq
+        excess = np.maximum(over, under)
+        if excess.max() <= _FEASIBLE:
+            if exact:
+                return dq, tuple(saturated), 1.0
+            share = float((J_last @ dq) @ dx_last) / max(float(dx_last @ dx_last), _TINY**2)
+            residual = _residual(J_last, dq, dx_last)
+            candidates.append((residual, dq, tuple(saturated), min(1.0, max(0.0, share))))
+            break
+        b = _direction(tail)
+        scale, j = _max_scale(dq - b, b, lo, hi, free)
+        if scale >= 0.0:
+            step = dq - (1.0 - scale) * b
+            candidates.append((_residual(J_last, step, dx_last), step, tuple(saturated), scale))
+        if j < 0:  # no critical joint along the scale: take the largest overshoot
             j = int(np.argmax(excess))
-            pinned = np.ones(n, dtype=bool) if free is None else free.copy()
-            pinned[j] = False
-            if len(saturated) + 1 >= n or _rank(sub, pinned) < base_rank:
-                break
-            fixed = np.zeros(n) if fixed is None else fixed.copy()
-            fixed[j] = hi[j] if over[j] > 0 else lo[j]
-            free = pinned
-            saturated.append(j)
-        if best is not None:
-            return _step(best[0], lo, hi, 1.0, best[1], K, L, best_scale)
-    return ComposedStep(np.zeros(n), (), (0.0,) * K)
+        if len(saturated) + 1 >= n:
+            break
+        if ranks is None:
+            ranks = (_rank(levels, None), _rank(levels[:-1], None))
+        pinned = np.ones(n, dtype=bool) if free is None else free.copy()
+        pinned[j] = False
+        if exact and _rank(levels, pinned) < ranks[0]:
+            exact = False  # from here on the last task is met in least squares only
+        if not exact and _rank(levels[:-1], pinned) < ranks[1]:
+            break  # saturating j would distort a higher task
+        fixed = np.zeros(n) if fixed is None else fixed.copy()
+        fixed[j] = hi[j] if over[j] > 0 else lo[j]
+        free = pinned
+        saturated.append(j)
+    if not candidates:
+        return None
+    _, dq, sat, scale = min(candidates, key=lambda c: c[0])
+    return dq, sat, scale
 
 
-def _step(dq, lo, hi, worst, saturated, K, L, scale) -> ComposedStep:
-    """Package a feasible step; the clip only removes rounding (<= _FEASIBLE)."""
-    scales = (1.0,) * (L - 1) + (float(scale),) + (0.0,) * (K - L)
-    return ComposedStep(np.clip(dq, lo, hi) if worst > 0 else dq, tuple(saturated), scales)
+def _residual(J, dq, dx) -> float:
+    r = J @ dq - dx
+    return float(r @ r)
 
 
-def _max_scale(a, b, lo, hi, free) -> float:
-    """Largest s in [0, 1] with lo <= a + s b <= hi on the free joints; -1 if a is outside."""
+def _max_scale(a, b, lo, hi, free) -> tuple[float, int]:
+    """Largest s in [0, 1] with lo <= a + s b <= hi on the free joints, and the joint that
+    limits it (the most critical one, -1 if none); (-1, -1) if a itself is out of bounds."""
     if np.any(a > hi + _FEASIBLE) or np.any(a < lo - _FEASIBLE):
-        return -1.0
+        return -1.0, -1
     moving = np.abs(b) > _TINY
     if free is not None:
         moving &= free
-    if not moving.any():
-        return 1.0
-    room = np.where(b > 0, hi - a, lo - a)[moving] / b[moving]
-    return min(1.0, max(0.0, float(room.min())))
+    room = np.where(b > 0, hi - a, lo - a)
+    ratio = np.divide(room, b, out=np.full(b.shape, np.inf), where=moving)
+    j = int(np.argmin(ratio))
+    if ratio[j] >= 1.0:
+        return 1.0, -1
+    return max(0.0, float(ratio[j])), j
 
 
 def _rank(levels, free) -> int:
     """Rank of the augmented Jacobian restricted to the free joints."""
+    if not levels:
+        return 0
     J = np.vstack([J for J, *_ in levels])
-    return _row_basis(J if free is None else J * free, RANK_RCOND * _norm(J)).shape[1]
+    qr, _ = _pivoted_qr(J if free is None else J * free)
+    return int(np.count_nonzero(np.abs(qr.diagonal()) > RANK_RCOND * _norm(J)))
 
 
 # --- small linear algebra ----------------------------------------------------------------
 
 
 def _dls(J: np.ndarray, tol2: float, lam2: float, eps2: float):
-    """Factors ``(U, h)`` of the damped inverse ``J⁺ = Jᵀ U diag(h) Uᵀ``, from ``JJᵀ = U Σ² Uᵀ``.
+    """Factors ``(U, d)`` of the damped inverse ``J⁺ = Jᵀ U diag(1/d) Uᵀ``, from ``JJᵀ = UΣ²Uᵀ``.
 
-    ``h = 1/(σ² + λ(σ)²)`` with λ(σ)² = λ_max² (1 - σ²/ε²) below ε (see :func:`damped_pinv`),
-    and 0 where σ² <= ``tol2``. A single row returns ``U = None``.
+    ``d = σ² + λ(σ)²`` with λ(σ)² = λ_max² (1 - σ²/ε²) below ε (see :func:`damped_pinv`),
+    and ``d = inf`` (nothing commanded) where σ² <= ``tol2``. A single row has ``U = None``.
     """
     if J.shape[0] == 1:
         row = J[0]
@@ -366,16 +416,17 @@ def _dls(J: np.ndarray, tol2: float, lam2: float, eps2: float):
             raise ControllerError("The eigen-decomposition of a task Gram matrix failed.")
     wmin = w[0]  # ascending
     if wmin > tol2 and (wmin >= eps2 or lam2 == 0.0):  # well conditioned: no damping
-        return U, 1.0 / w
-    den = w + lam2 * np.maximum(0.0, 1.0 - w / eps2) if lam2 > 0.0 and eps2 > 0.0 else w
-    return U, np.divide(1.0, den, out=np.zeros_like(w), where=w > tol2)
+        return U, w
+    if lam2 > 0.0 and eps2 > 0.0:
+        w = w + lam2 * np.maximum(0.0, 1.0 - w / eps2)
+    return U, np.where(w > tol2, w, np.inf)
 
 
-def _apply(J: np.ndarray, U, h: np.ndarray, x: np.ndarray) -> np.ndarray:
+def _apply(J: np.ndarray, U, d: np.ndarray, x: np.ndarray) -> np.ndarray:
     """``J⁺ x`` from the factors of :func:`_dls`."""
     if U is None:
-        return J[0] * (h[0] * x[0])
-    return (U @ (h * (x @ U))) @ J
+        return J[0] * (x[0] / d[0])
+    return (U @ ((x @ U) / d)) @ J
 
 
 def _row_basis(M: np.ndarray, tol: float) -> np.ndarray:
@@ -383,14 +434,24 @@ def _row_basis(M: np.ndarray, tol: float) -> np.ndarray:
 
     Pivoting sorts |R_ii| downwards, so the rank is the count of |R_ii| > ``tol``.
     """
+    qr, tau = _pivoted_qr(M)
+    last = tau.shape[0] - 1
+    r = (
+        last + 1
+        if abs(qr[last, last]) > tol
+        else int(np.count_nonzero(np.abs(qr.diagonal()) > tol))
+    )
+    if r == 0:
+        return qr[:, :0]
+    return _orgqr(qr if r == qr.shape[1] else qr[:, :r], tau[:r])[0]
+
+
+def _pivoted_qr(M: np.ndarray):
+    """Column-pivoted QR of ``Mᵀ`` (LAPACK geqp3), as its packed factor and ``tau``."""
     qr, _, tau, _, info = _geqp3(M.T)
     if info:
         raise ControllerError("The QR factorisation of a task Jacobian failed.")
-    last = tau.shape[0] - 1
-    if abs(qr[last, last]) > tol:  # full rank, the usual case
-        return _orgqr(qr, tau)[0]
-    r = int(np.count_nonzero(np.abs(qr.diagonal()) > tol))
-    return _orgqr(qr[:, :r], tau[:r])[0] if r else qr[:, :0]
+    return qr, tau
 
 
 def _shrink(P: np.ndarray | None, M: np.ndarray, tol: float) -> np.ndarray:
@@ -401,8 +462,6 @@ def _shrink(P: np.ndarray | None, M: np.ndarray, tol: float) -> np.ndarray:
     return P - Q @ Q.T if Q.shape[1] else P
 
 
-_ONE = np.ones((1, 1))
-_ONE.flags.writeable = False
 _EYES: dict[int, np.ndarray] = {}
 
 
@@ -439,7 +498,8 @@ def _levels(tasks) -> list[tuple[np.ndarray, np.ndarray, float, float]]:
             dx = dx.reshape(1)
         if n is None and J.ndim == 2:
             n = J.shape[1]
-        if J.ndim != 2 or J.shape != (dx.shape[0] if dx.ndim == 1 else -1, n) or not n:
+        m = dx.shape[0] if dx.ndim == 1 else -1
+        if J.ndim != 2 or J.shape != (m, n) or not m or not n:
             raise ControllerError(
                 f"Task {k} needs J of shape (m, n) and dx of shape (m,) with m >= 1 and the "
                 f"same n as task 0, got {J.shape} and {dx.shape}."
@@ -467,6 +527,11 @@ def _bounds(bounds, n: int) -> tuple[np.ndarray, np.ndarray]:
     if lo.max() > 0.0 or hi.min() < 0.0:
         raise ControllerError("Step bounds must allow the zero step (lo <= 0 <= hi).")
     return lo, hi
+
+
+def _check_damping(damping: float, threshold: float) -> None:
+    if not (0.0 <= damping < math.inf and 0.0 <= threshold < math.inf):
+        raise ControllerError("damping and threshold must be finite and >= 0.")
 
 
 def _jacobian_of(item):

@@ -50,7 +50,7 @@ def test_default_basis_follows_the_paper():
     b = default_basis()
     assert b.controller_names == ("pose", "pos", "rot", "screw")
     assert b.controller("pos").tolerance == 0.005
-    assert b.controller("screw").params["theta"] == pytest.approx(6.2832)
+    assert b.controller("screw").params["theta"] == pytest.approx(1.5708)
     assert b.connect_actions == ("insert", "screw")
     assert b.causal("insert").controllers == ("pos", "rot")
     assert b.causal("screw").controllers == ("pos", "rot", "screw")

@@ -9,7 +9,7 @@ controllers:                       # Φ = {φ_6Dpose, φ_pos, φ_rot, φ_screw} 
     kind: pose
     tolerance: 0.005               # [m] for position, and rot's 0.05 [rad] for orientation
     description: "φ_6Dpose = ½‖x − x_goal‖² over SE(3): put the object frame at a pose."
-    params: {rot_tolerance: 0.05}  # [rad]
+    params: {angle_tolerance: 0.05}  # [rad]
   pos:
     kind: pos
     tolerance: 0.005               # [m]
@@ -22,7 +22,7 @@ controllers:                       # Φ = {φ_6Dpose, φ_pos, φ_rot, φ_screw} 
     kind: screw
     tolerance: 0.05                # [rad]
     description: "φ_screw = ½(q_wrist − q_goal_wrist)², q_goal_wrist = q_init_wrist + θ."
-    params: {theta: 6.2832}        # θ [rad]: one full turn of the wrist roll joint
+    params: {theta: 1.5708}        # θ [rad]: a quarter turn (the wrist roll spans 6.12 rad)
 
 causal_graphs:
   # Fig. 3: single-objective controllers, named phi-<controller> after the paper's φ. Once

@@ -1,0 +1,217 @@
+"""The control basis Φ: object-centric potential-field controllers (pure numpy).
+
+Each controller drives one frame F of the held part (its connection site, say) toward a goal
+by gradient descent on its potential φ. One update returns a :class:`TaskStep`: the task
+Jacobian J of F (riding rigidly on the gripper), the task-space step dx the controller asks
+for, φ, and whether its objective is met. The Drake LeafSystems in ``ccb.systems`` and the
+kinematic walkouts both call these, so the maths is tested without a diagram.
+
+Conventions: frame states are expressed in the world frame W; a spatial Jacobian has rows
+[ω; v] (angular first, as Drake's ``CalcJacobianSpatialVelocity``), one column per arm joint.
+
+Normalised potentials: Eq. 1 of the paper needs a composed potential φ_a that is comparable
+across controllers, so each controller also reports φ̃ = (e / tol)², its natural error e
+(metres, radians) over its tolerance, squared. φ̃ ≤ 1 exactly when the objective is met, and
+φ_a = Σ φ̃ over the composition's controllers is dimensionless.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from ccb.errors import ControllerError
+
+
+@dataclass(frozen=True, slots=True)
+class FrameState:
+    """The controlled frame F at one instant: pose X_WF and spatial Jacobian, plus joints."""
+
+    R_WF: np.ndarray  # (3, 3) rotation
+    p_WF: np.ndarray  # (3,) position [m]
+    J_WF: np.ndarray  # (6, n) spatial velocity Jacobian [ω; v] w.r.t. the arm joints
+    q: np.ndarray  # (n,) arm joint angles [rad]
+
+
+@dataclass(frozen=True, slots=True)
+class TaskStep:
+    """One controller update: its Jacobian, the step it asks for, and where it stands."""
+
+    J: np.ndarray  # (m, n) task Jacobian
+    dx: np.ndarray  # (m,) desired task-space step for this update
+    phi: float  # the paper's potential φ
+    normalized: float  # φ̃ = (error / tolerance)², dimensionless; ≤ 1 when met
+    met: bool
+
+
+@dataclass(frozen=True)
+class Controller:
+    """Base of the object-centric controllers; subclasses set `kind` and `step`.
+
+    gain: fraction of the remaining error asked for per update, in (0, 1];
+    max_step: cap on one update's task-space step, in the task's units.
+    """
+
+    tolerance: float
+    gain: float = 0.25
+    max_step: float = 0.02
+
+    kind: ClassVar[str] = ""
+    goal_type: ClassVar[str] = "pose"  # "pose" (a 4x4 X_WGoal) or "joint" (a target angle)
+
+    def __post_init__(self):
+        for name in ("tolerance", "gain", "max_step"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ControllerError(f"{self.kind} {name} must be positive, not {value!r}")
+        if self.gain > 1:
+            raise ControllerError(f"{self.kind} gain must be at most 1, not {self.gain!r}")
+
+    def step(self, frame: FrameState, goal) -> TaskStep:
+        raise NotImplementedError
+
+
+def _capped(v: np.ndarray, cap: float) -> np.ndarray:
+    norm = math.sqrt(float(v @ v))
+    return v * (cap / norm) if norm > cap else v
+
+
+def rotation_error(R_WF: np.ndarray, R_WGoal: np.ndarray) -> np.ndarray:
+    """Axis times angle [rad] of R_goal R⁻¹ in the world frame: the ω that aligns F."""
+    R = R_WGoal @ R_WF.T
+    cos = max(-1.0, min(1.0, (R[0, 0] + R[1, 1] + R[2, 2] - 1.0) / 2.0))
+    angle = math.acos(cos)
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if angle < 1e-9:
+        return 0.5 * w
+    if math.pi - angle < 1e-6:  # near π the skew part vanishes: take the axis from R + I
+        k = int(np.argmax(np.diag(R)))
+        axis = (R[:, k] + np.eye(3)[:, k]) / math.sqrt(2.0 * (1.0 + R[k, k]))
+        return angle * axis
+    return angle / (2.0 * math.sin(angle)) * w
+
+
+@dataclass(frozen=True)
+class PositionController(Controller):
+    """φ_pos = ½‖p − p_goal‖²; drives F's origin [m] with the translational Jacobian."""
+
+    tolerance: float = 0.005  # [m]
+    max_step: float = 0.02  # [m] per update
+    kind: ClassVar[str] = "pos"
+
+    def step(self, frame: FrameState, goal) -> TaskStep:
+        e = np.asarray(goal)[:3, 3] - frame.p_WF
+        dist = math.sqrt(float(e @ e))
+        dx = _capped(self.gain * e, self.max_step)
+        n = (dist / self.tolerance) ** 2
+        return TaskStep(frame.J_WF[3:], dx, 0.5 * dist * dist, n, dist <= self.tolerance)
+
+
+@dataclass(frozen=True)
+class RotationController(Controller):
+    """φ_rot = 2 arccos(|q·q_goal|), commanded by q⁻¹q_goal as an angular step [rad]."""
+
+    tolerance: float = 0.05  # [rad]
+    max_step: float = 0.1  # [rad] per update
+    kind: ClassVar[str] = "rot"
+
+    def step(self, frame: FrameState, goal) -> TaskStep:
+        w = rotation_error(frame.R_WF, np.asarray(goal)[:3, :3])
+        angle = math.sqrt(float(w @ w))  # = 2 arccos(|q·q_goal|)
+        dx = _capped(self.gain * w, self.max_step)
+        n = (angle / self.tolerance) ** 2
+        return TaskStep(frame.J_WF[:3], dx, angle, n, angle <= self.tolerance)
+
+
+@dataclass(frozen=True)
+class PoseController(Controller):
+    """φ_6Dpose = ½‖x − x_goal‖² over SE(3), x = (rotation vector [rad], position [m])."""
+
+    tolerance: float = 0.005  # [m] on the position
+    angle_tolerance: float = 0.05  # [rad] on the rotation
+    max_step: float = 0.02  # [m] per update; the rotation is capped at max_angle_step
+    max_angle_step: float = 0.1  # [rad] per update
+    kind: ClassVar[str] = "pose"
+
+    def step(self, frame: FrameState, goal) -> TaskStep:
+        goal = np.asarray(goal)
+        w = rotation_error(frame.R_WF, goal[:3, :3])
+        e = goal[:3, 3] - frame.p_WF
+        angle, dist = math.sqrt(float(w @ w)), math.sqrt(float(e @ e))
+        dx = np.concatenate(
+            [_capped(self.gain * w, self.max_angle_step), _capped(self.gain * e, self.max_step)]
+        )
+        n = (dist / self.tolerance) ** 2 + (angle / self.angle_tolerance) ** 2
+        met = dist <= self.tolerance and angle <= self.angle_tolerance
+        return TaskStep(frame.J_WF, dx, 0.5 * (dist * dist + angle * angle), n, met)
+
+
+@dataclass(frozen=True)
+class ScrewController(Controller):
+    """φ_screw = ½(q_wrist − q_goal)²: turns the wrist roll joint only [rad].
+
+    The goal is the absolute wrist angle q_goal = q_init + θ, fixed when the action starts
+    (:meth:`goal_from`); θ turns the other way when q_init + θ would pass a joint limit.
+    """
+
+    tolerance: float = 0.05  # [rad]
+    max_step: float = 0.15  # [rad] per update
+    theta: float = math.pi / 2  # [rad] the screwing angle
+    joint: int = 6  # the wrist roll (w2) among the arm's joints s0..w2
+    kind: ClassVar[str] = "screw"
+    goal_type: ClassVar[str] = "joint"
+
+    def step(self, frame: FrameState, goal) -> TaskStep:
+        e = float(goal) - float(frame.q[self.joint])
+        J = np.zeros((1, frame.q.shape[0]))
+        J[0, self.joint] = 1.0
+        dx = np.array([max(-self.max_step, min(self.max_step, self.gain * e))])
+        n = (e / self.tolerance) ** 2
+        return TaskStep(J, dx, 0.5 * e * e, n, abs(e) <= self.tolerance)
+
+    def goal_from(self, q_init: float, q_lo: float, q_hi: float) -> float:
+        """q_init + θ [rad], or q_init − θ when that one stays within [q_lo, q_hi]."""
+        for goal in (q_init + self.theta, q_init - self.theta):
+            if q_lo <= goal <= q_hi:
+                return goal
+        raise ControllerError(f"a screw by {self.theta:.3f} rad does not fit the wrist's limits")
+
+
+CONTROLLER_KINDS: dict[str, type[Controller]] = {}
+
+
+def register_controller(cls: type[Controller]) -> type[Controller]:
+    """Make a Controller subclass available by its `kind` (usable as a class decorator)."""
+    if not (isinstance(cls, type) and issubclass(cls, Controller) and cls.kind):
+        raise ControllerError(f"{cls!r} is not a Controller subclass with a `kind`")
+    CONTROLLER_KINDS[cls.kind] = cls
+    return cls
+
+
+for _cls in (PoseController, PositionController, RotationController, ScrewController):
+    register_controller(_cls)
+
+
+def controllers_from_basis(basis, names) -> dict[str, Controller]:
+    """The basis's controllers `names`, built from their kinds, tolerances and parameters."""
+    out = {}
+    for name in names:
+        spec = basis.controller(name)
+        out[name] = make_controller(spec.kind, tolerance=spec.tolerance, **dict(spec.params))
+    return out
+
+
+def make_controller(kind: str, **params) -> Controller:
+    """A controller of a registered kind, with its parameters (tolerance, gain, ...)."""
+    try:
+        cls = CONTROLLER_KINDS[kind]
+    except KeyError:
+        known = ", ".join(sorted(CONTROLLER_KINDS))
+        raise ControllerError(f"unknown controller kind {kind!r}; known kinds: {known}") from None
+    try:
+        return cls(**params)
+    except TypeError as e:
+        raise ControllerError(f"bad parameters for controller {kind!r}: {e}") from None

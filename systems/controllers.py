@@ -1,0 +1,74 @@
+"""Object-centric controllers as Drake LeafSystems.
+
+`ControllerSystem` wraps one controller of Φ (`ccb.controllers`). Inputs: `arm_state`
+[q (n) rad, v (n) rad/s], `goal` (a RigidTransform X_WGoal, or a 1-vector target angle [rad]
+for joint-space controllers such as screw) and `grasp` (X_GF, the controlled frame F of the
+held part in the gripper frame G; identity when nothing is held). Outputs: `task` (the
+TaskStep), `command` (its own Δq = J⁺ dx [rad]), `jacobian`, `potential` [φ, φ̃] and
+`converged` (1.0 when met).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from ccb.controllers import Controller, TaskStep
+from ccb.nullspace import damped_pinv
+from ccb.systems.kinematics import ArmKinematics
+
+
+class ControllerSystem(LeafSystem):
+    """One controller of the control basis, evaluated on the measured arm state."""
+
+    def __init__(self, name: str, controller: Controller, kinematics: ArmKinematics):
+        super().__init__()
+        self.set_name(name)
+        self.controller = controller
+        self._kin = kinematics
+        n = kinematics.num_joints
+        self._arm_state = self.DeclareVectorInputPort("arm_state", 2 * n)
+        if controller.goal_type == "joint":
+            self._goal = self.DeclareVectorInputPort("goal", 1)
+        else:
+            self._goal = self.DeclareAbstractInputPort("goal", AbstractValue.Make(RigidTransform()))
+        self._grasp = self.DeclareAbstractInputPort("grasp", AbstractValue.Make(RigidTransform()))
+        placeholder = TaskStep(np.zeros((1, n)), np.zeros(1), 0.0, 0.0, False)
+        self._task = self.DeclareAbstractOutputPort(
+            "task", lambda: AbstractValue.Make(placeholder), self._calc_task
+        )
+        self.DeclareVectorOutputPort("command", n, self._calc_command)
+        self.DeclareAbstractOutputPort(
+            "jacobian", lambda: AbstractValue.Make(np.zeros((1, n))), self._calc_jacobian
+        )
+        self.DeclareVectorOutputPort("potential", 2, self._calc_potential)
+        self.DeclareVectorOutputPort("converged", 1, self._calc_converged)
+
+    def _goal_value(self, context):
+        if self.controller.goal_type == "joint":
+            return float(self._goal.Eval(context)[0])
+        return self._goal.Eval(context).GetAsMatrix4()
+
+    def _calc_task(self, context, output: AbstractValue) -> None:
+        q = self._arm_state.Eval(context)[: self._kin.num_joints]
+        frame = self._kin.frame_state(q, self._grasp.Eval(context))
+        output.set_value(self.controller.step(frame, self._goal_value(context)))
+
+    def task(self, context) -> TaskStep:
+        return self._task.Eval(context)
+
+    def _calc_command(self, context, output: BasicVector) -> None:
+        step = self.task(context)
+        output.SetFromVector(damped_pinv(step.J) @ step.dx)
+
+    def _calc_jacobian(self, context, output: AbstractValue) -> None:
+        output.set_value(self.task(context).J)
+
+    def _calc_potential(self, context, output: BasicVector) -> None:
+        step = self.task(context)
+        output.SetFromVector([step.phi, step.normalized])
+
+    def _calc_converged(self, context, output: BasicVector) -> None:
+        output.SetFromVector([1.0 if self.task(context).met else 0.0])

@@ -1,0 +1,77 @@
+"""Arm kinematics on Baxter's control plant: the pose and Jacobian of a frame on the gripper.
+
+Controllers are object-centric: they drive a frame F of the held part (its connection site),
+which rides rigidly on the gripper frame G through the grasp, X_GF. Its Jacobian is the
+gripper's, taken about F's origin. Poses and Jacobians come from a Baxter-only plant (never
+the simulated station), as the `manipulation` package does with its controller plant.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.math import RigidTransform
+from pydrake.multibody.tree import JacobianWrtVariable
+
+from ccb.controllers import FrameState
+from ccb.models.baxter import baxter_control_plant, gripper_frame_name
+
+
+class ArmKinematics:
+    """Forward kinematics of one arm, s0..w2, on a private plant context.
+
+    Not thread-safe: each Drake system or worker process owns its instance. The last
+    evaluation is memoised, so several controllers of one composition share one FK pass.
+    """
+
+    def __init__(self, side: str = "right"):
+        self.side = side
+        self.plant, joints = baxter_control_plant(side)
+        self._context = self.plant.CreateDefaultContext()
+        self._gripper = self.plant.GetFrameByName(gripper_frame_name(side))
+        self._world = self.plant.world_frame()
+        joints = [self.plant.get_joint(j) for j in joints]
+        self._q_index = np.array([j.position_start() for j in joints])
+        self._v_index = np.array([j.velocity_start() for j in joints])
+        self._q = self.plant.GetPositions(self._context)
+        self.q_lo = np.array([j.position_lower_limits()[0] for j in joints])  # [rad]
+        self.q_hi = np.array([j.position_upper_limits()[0] for j in joints])  # [rad]
+        self.v_max = np.array([j.velocity_upper_limits()[0] for j in joints])  # [rad/s]
+        self._memo_q = None
+        self._memo: dict = {}
+
+    @property
+    def num_joints(self) -> int:
+        return len(self._q_index)
+
+    def _set(self, q: np.ndarray) -> None:
+        if self._memo_q is None or not np.array_equal(q, self._memo_q):
+            self._q[self._q_index] = q
+            self.plant.SetPositions(self._context, self._q)
+            self._memo_q = np.array(q, dtype=float)
+            self._memo.clear()
+
+    def gripper_pose(self, q: np.ndarray) -> RigidTransform:
+        """X_WG of the gripper frame at arm angles q [rad]."""
+        self._set(q)
+        return self._gripper.CalcPoseInWorld(self._context)
+
+    def frame_state(self, q: np.ndarray, X_GF: RigidTransform) -> FrameState:
+        """Pose and spatial Jacobian (rows [ω; v], arm columns) of frame F = G X_GF."""
+        self._set(q)
+        key = id(X_GF)
+        if (hit := self._memo.get(key)) is not None and hit[0] is X_GF:
+            return hit[1]
+        X_WF = self._gripper.CalcPoseInWorld(self._context).multiply(X_GF)
+        J = self.plant.CalcJacobianSpatialVelocity(
+            self._context,
+            JacobianWrtVariable.kV,
+            self._gripper,
+            X_GF.translation(),
+            self._world,
+            self._world,
+        )
+        state = FrameState(
+            X_WF.rotation().matrix(), X_WF.translation(), J[:, self._v_index], self._memo_q
+        )
+        self._memo[key] = (X_GF, state)
+        return state
