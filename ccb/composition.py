@@ -41,7 +41,7 @@ class Composition:
 
     @classmethod
     def parse(cls, text: str | Sequence[str] | Composition) -> Composition:
-        """Read a label (``"pos ◁ rot"``, ``"pos <| rot"``) or a priority list (``["rot", "pos"]``)."""
+        """Read a label (``"pos ◁ rot"`` or ``"pos <| rot"``) or a list (``["rot", "pos"]``)."""
         if isinstance(text, Composition):
             return text
         if isinstance(text, str):
