@@ -13,7 +13,9 @@ Formulas (``formula=``):
   where ``N_1..k`` projects onto the nullspace of the *augmented* Jacobian [J_1; ..; J_k], so
   a lower task never disturbs any higher one (not only the one just above it). Each
   controller's own command is projected; the nullspace motion is not corrected for what
-  the higher tasks already did, which is what the paper composes.
+  the higher tasks already did, which is what the paper composes. A lower task therefore
+  progresses only by the share of its command that survives the projection (what the
+  point-wise estimate measures) and converges more slowly than under ``task_priority``.
 - ``"task_priority"`` (Siciliano-Slotine 1991, Baerlocher-Boulic 2004)::
 
       Δq_k = Δq_(k-1) + (J_k N_1..k-1)⁺ (dx_k - J_k Δq_(k-1))
@@ -32,7 +34,7 @@ singularities too, and ``J N ≈ 0`` to rounding. Augmented projectors are built
 
 Numerics, chosen for the hot loop (one call per controller update, m <= 6, n ~ 7): the
 row-space basis comes from a column-pivoted QR (LAPACK geqp3, backward stable and rank
-revealing, ~4x cheaper here than an SVD); commands come from the eigen-decomposition of the
+revealing, ~2.5x cheaper here than an SVD); commands come from the eigen-decomposition of the
 small Gram matrix JJᵀ (σ² = its eigenvalues), whose squared conditioning is harmless for a
 damped command. Singular values below ``RANK_RCOND ‖J‖_F`` count as zero in projectors and
 below ``COMMAND_RCOND ‖J‖_F`` in commands (above the Gram matrix's rounding).
@@ -48,21 +50,23 @@ always contain 0. :func:`compose` then
    overshoot if even s = 0 does not fit). The joint leaves every task Jacobian (its
    column is zeroed, ``N_0 = W`` selects the free joints) and its fixed motion is charged
    to every task (``dx_k - J_k Δq_sat``). It recomposes and repeats until the step fits;
-3. at each pass it also records the largest scale s in [0, 1] of the lowest task that
-   fits (the higher tasks stay whole). While the free joints keep the augmented rank the
-   tasks are met exactly and a fitting step ends the search. Past that point the lowest
-   task is met in least squares only, and saturation goes on only while the tasks above
-   keep their rank; of the recorded steps, the one with the smallest residual of the
-   lowest task wins. If none fits even at s = 0, that task is given up (scale 0) and the
-   search starts again with the tasks above it.
+3. at each pass it also records the largest scale s in (0, 1] of the lowest task that fits
+   with the higher tasks whole. While the free joints keep the augmented rank, every task
+   is met exactly and the first fitting step ends the search. Past that point the lowest
+   task can be met in least squares only; saturation goes on while the tasks above keep
+   their rank. The largest recorded scale wins (SNS); if no scale above 0 fits, the
+   fitting step with the smallest residual of the lowest task does, and its scale is the
+   share of the target it achieves. If nothing fits, that task is given up (scale 0) and
+   the search starts again with the tasks above it.
 
-Step 3's least-squares branch is a small departure from SNS, which only scales: a scaled
-step keeps the task's direction but is 0 whenever the free joints cannot produce that
-direction, and the gradient loop then stalls at the limit; the least-squares step still
-descends. A naive clip of the composed step drops the clipped joint's share of every task
-and no other joint takes it over: near a limit the error then shrinks only by the share
-the nullspace gives that joint (1 - g·n_i² per update for gain g and nullspace vector n),
-so a 300-update walkout stalls. SNS hands the share to the free joints. The result is a
+Step 3's least-squares fallback departs from SNS, which only scales: a scaled step keeps
+the task's direction but is 0 whenever the free joints cannot produce that direction, and
+a gradient loop then stalls at the limit, while the least-squares step still descends.
+
+A naive clip of the composed step drops the clipped joint's share of every task and no
+other joint takes it over: near a limit the error then shrinks only by the share the
+nullspace gives that joint (1 - g·n_i² per update, for gain g and unit nullspace vector
+n), so a 300-update walkout stalls. SNS hands the share to the free joints. The result is a
 :class:`ComposedStep`.
 """
 
@@ -97,7 +101,7 @@ _geqp3 = lapack.dgeqp3
 _orgqr = lapack.dorgqr
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, eq=False)
 class ComposedStep:
     """One composed joint step and how the joint limits shaped it."""
 
@@ -106,7 +110,8 @@ class ComposedStep:
     saturated: tuple[int, ...] = ()
     """Joints SNS pinned at a bound, in the order it pinned them."""
     task_scales: tuple[float, ...] = ()
-    """Per task, highest first: 1 met in full, s in (0, 1) scaled, 0 given up."""
+    """Per task, highest first: 1 met in full, s in (0, 1) scaled down (or, if the limits
+    left only a least-squares step, the share of its target met), 0 given up."""
 
 
 class StepBounds(NamedTuple):
@@ -193,9 +198,12 @@ def compose(
 ) -> ComposedStep:
     """Compose tasks ``(J_k, dx_k)``, highest priority first, into one joint step.
 
-    ``formula`` is ``"projection"`` (default, the paper's) or ``"task_priority"``; see the
-    module docstring. With ``bounds = (lo, hi)`` (from :func:`step_bounds`) the step is
-    shaped by SNS and always lies within them; without, it is the plain composition.
+    ``J_k`` is m_k x n (a vector is one row, e.g. a joint selector) and ``dx_k`` the m_k
+    task-space step its controller wants. ``formula`` is ``"projection"`` (the default, the
+    paper's) or ``"task_priority"``; see the module docstring. With ``bounds = (lo, hi)``
+    (from :func:`step_bounds`) the step is shaped by SNS and always lies within them;
+    without, it is the plain composition. ``damping`` and ``threshold`` are λ_max and ε of
+    :func:`damped_pinv`. Raises :class:`ControllerError` on malformed or non-finite input.
     """
     if formula not in FORMULAS:
         raise ControllerError(f"Unknown formula {formula!r}; use one of {', '.join(FORMULAS)}.")
@@ -318,16 +326,16 @@ def _sns(levels, lo, hi, solve) -> ComposedStep:
 def _saturate(levels, lo, hi, solve, first=None):
     """SNS with the last of ``levels`` as the task to scale: ``(dq, saturated, scale)``.
 
-    ``first`` is the unsaturated solve if known. The scale of a task met in least squares
-    only is the share of its target it achieves, ``(J Δq · dx) / ‖dx‖²``. Returns None when
-    no step within bounds keeps the tasks above it.
+    ``first`` is the unsaturated solve if known. Prefers the largest scale > 0 that keeps
+    the last task's direction; if there is none, the fitting step with the smallest residual
+    of the last task, whose scale is then the share of the target it achieves,
+    ``(J Δq · dx) / ‖dx‖²``. Returns None when no step fits and keeps the tasks above.
     """
     n = lo.shape[0]
     J_last, dx_last = levels[-1][0], levels[-1][1]
-    free = fixed = ranks = None
+    free = fixed = ranks = scaled = fallback = None
     saturated: list[int] = []
     exact = True  # the free joints can still meet every task exactly
-    candidates = []  # (residual of the last task, dq, saturated, scale)
     while True:
         dq, tail = first or solve(levels, free, fixed)
         first = None
@@ -336,15 +344,15 @@ def _saturate(levels, lo, hi, solve, first=None):
         if excess.max() <= _FEASIBLE:
             if exact:
                 return dq, tuple(saturated), 1.0
-            share = float((J_last @ dq) @ dx_last) / max(float(dx_last @ dx_last), _TINY**2)
-            residual = _residual(J_last, dq, dx_last)
-            candidates.append((residual, dq, tuple(saturated), min(1.0, max(0.0, share))))
+            fallback = _fitter(fallback, dq, saturated, J_last, dx_last)
             break
         b = _direction(tail)
         scale, j = _max_scale(dq - b, b, lo, hi, free)
-        if scale >= 0.0:
-            step = dq - (1.0 - scale) * b
-            candidates.append((_residual(J_last, step, dx_last), step, tuple(saturated), scale))
+        if scale > 0.0 and exact:
+            if scaled is None or scale > scaled[2]:
+                scaled = (dq - (1.0 - scale) * b, tuple(saturated), scale)
+        elif scale >= 0.0:
+            fallback = _fitter(fallback, dq - (1.0 - scale) * b, saturated, J_last, dx_last)
         if j < 0:  # no critical joint along the scale: take the largest overshoot
             j = int(np.argmax(excess))
         if len(saturated) + 1 >= n:
@@ -361,15 +369,19 @@ def _saturate(levels, lo, hi, solve, first=None):
         fixed[j] = hi[j] if over[j] > 0 else lo[j]
         free = pinned
         saturated.append(j)
-    if not candidates:
-        return None
-    _, dq, sat, scale = min(candidates, key=lambda c: c[0])
-    return dq, sat, scale
+    if scaled is not None:
+        return scaled
+    return None if fallback is None else fallback[1:]
 
 
-def _residual(J, dq, dx) -> float:
+def _fitter(best, dq, saturated, J, dx):
+    """The better of ``best`` and ``dq`` by the residual of task (J, dx), with its share."""
     r = J @ dq - dx
-    return float(r @ r)
+    residual = float(r @ r)
+    if best is not None and best[0] <= residual:
+        return best
+    share = float((J @ dq) @ dx) / max(float(dx @ dx), _TINY * _TINY)
+    return residual, dq, tuple(saturated), min(1.0, max(0.0, share))
 
 
 def _max_scale(a, b, lo, hi, free) -> tuple[float, int]:
@@ -404,16 +416,18 @@ def _dls(J: np.ndarray, tol2: float, lam2: float, eps2: float):
     """Factors ``(U, d)`` of the damped inverse ``J⁺ = Jᵀ U diag(1/d) Uᵀ``, from ``JJᵀ = UΣ²Uᵀ``.
 
     ``d = σ² + λ(σ)²`` with λ(σ)² = λ_max² (1 - σ²/ε²) below ε (see :func:`damped_pinv`),
-    and ``d = inf`` (nothing commanded) where σ² <= ``tol2``. A single row has ``U = None``.
+    and ``d = inf`` (nothing commanded) where σ² <= ``tol2``. A single row, the common
+    joint-space task, is done in floats: ``U = None`` and ``d`` a float.
     """
     if J.shape[0] == 1:
         row = J[0]
-        w = np.array([row @ row])
-        U = None
-    else:
-        w, U, info = _syev(J @ J.T)
-        if info:
-            raise ControllerError("The eigen-decomposition of a task Gram matrix failed.")
+        w = float(row @ row)
+        if w < eps2 and lam2 > 0.0:
+            w += lam2 * (1.0 - w / eps2)
+        return None, (w if w > tol2 else math.inf)
+    w, U, info = _syev(J @ J.T)
+    if info:
+        raise ControllerError("The eigen-decomposition of a task Gram matrix failed.")
     wmin = w[0]  # ascending
     if wmin > tol2 and (wmin >= eps2 or lam2 == 0.0):  # well conditioned: no damping
         return U, w
@@ -422,10 +436,10 @@ def _dls(J: np.ndarray, tol2: float, lam2: float, eps2: float):
     return U, np.where(w > tol2, w, np.inf)
 
 
-def _apply(J: np.ndarray, U, d: np.ndarray, x: np.ndarray) -> np.ndarray:
+def _apply(J: np.ndarray, U, d, x: np.ndarray) -> np.ndarray:
     """``J⁺ x`` from the factors of :func:`_dls`."""
     if U is None:
-        return J[0] * (x[0] / d[0])
+        return J[0] * (x[0] / d)
     return (U @ ((x @ U) / d)) @ J
 
 

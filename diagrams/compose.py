@@ -23,13 +23,14 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus
 from pydrake.systems.primitives import ConstantVectorSource
 
+from ccb.composer import ComposerSettings
 from ccb.composition import Composition
 from ccb.controllers import Controller, ScrewController, controllers_from_basis
 from ccb.diagrams.scenario import Scenario
 from ccb.diagrams.station import Station, build_station
 from ccb.errors import ControllerError, ModelError
 from ccb.models.baxter import FINGER_OPEN, NEUTRAL_ARM_Q, SIDES
-from ccb.systems.composition import DEFAULT_PERIOD, NullspaceComposition
+from ccb.systems.composition import NullspaceComposition
 from ccb.systems.controllers import ControllerSystem
 from ccb.systems.kinematics import ArmKinematics
 
@@ -83,8 +84,7 @@ def build_compose_diagram(
     composition: Composition,
     controllers: Mapping[str, Controller],
     side: str = "right",
-    period: float = DEFAULT_PERIOD,
-    formula: str = "task_priority",
+    settings: ComposerSettings | None = None,
     meshcat=None,
 ) -> ComposeDiagram:
     """The station of `scenario` with `composition` of `controllers` driving the `side` arm.
@@ -97,7 +97,7 @@ def build_compose_diagram(
     builder = DiagramBuilder()
     station = builder.AddSystem(build_station(scenario, meshcat))
     kinematics = ArmKinematics(side)
-    composer = builder.AddSystem(NullspaceComposition(composition, kinematics, period, formula))
+    composer = builder.AddSystem(NullspaceComposition(composition, kinematics, settings))
     arm_state = station.GetOutputPort(f"{side}_arm_state")
     builder.Connect(arm_state, composer.get_input_port(0))
     systems = {}

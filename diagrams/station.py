@@ -20,8 +20,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.geometry import (
-    CollisionFilterDeclaration,
-    GeometrySet,
     MeshcatVisualizer,
     MeshcatVisualizerParams,
     Role,
@@ -40,6 +38,7 @@ from ccb.models.baxter import (
     SIDES,
     add_baxter,
     arm_joint_names,
+    filter_robot_collisions,
     finger_joint_names,
     gripper_frame_name,
 )
@@ -168,7 +167,7 @@ def build_station(scenario: Scenario | None = None, meshcat=None) -> Station:
     _place_parts(plant, parts, spec, scenario)
     welds = _declare_welds(plant, baxter, parts, spec)
     plant.Finalize()
-    _filter_robot_collisions(plant, scene_graph, baxter)
+    filter_robot_collisions(plant, scene_graph, baxter)
     _export_ports(builder, plant, baxter)
     if meshcat is not None:
         params = MeshcatVisualizerParams(role=Role.kIllustration, prefix="visual")
@@ -292,50 +291,6 @@ def _pose_on_moving_body(plant, frame):
         X_BF = X_PJ.multiply(joint.X_FM()).multiply(X_CJ.inverse()).multiply(X_BF)
         body = joint.parent_body()
     return body, X_BF
-
-
-def _filter_robot_collisions(plant, scene_graph, baxter) -> None:
-    """Exclude robot-robot pairs that touch at the zero or the neutral pose.
-
-    Drake already filters bodies joined by a joint. Baxter's collision cylinders also overlap
-    non-adjacent neighbours (the shoulder and the torso, say) in every pose; only those
-    always-touching pairs are filtered, so real self-collision is still detected.
-    """
-    context = plant.CreateDefaultContext()
-    robot_geometries = set()
-    for index in plant.GetBodyIndices(baxter):
-        robot_geometries.update(plant.GetCollisionGeometriesForBody(plant.get_body(index)))
-    pairs = set()
-    sg_context = scene_graph.CreateDefaultContext()
-    for q_arm in (np.zeros(7), np.array(NEUTRAL_ARM_Q)):
-        _set_arm_positions(plant, context, baxter, q_arm)
-        scene_graph.get_source_pose_port(plant.get_source_id()).FixValue(
-            sg_context, plant.get_geometry_pose_output_port().Eval(context)
-        )
-        query = scene_graph.get_query_output_port().Eval(sg_context)
-        for pair in query.ComputePointPairPenetration():
-            if pair.id_A in robot_geometries and pair.id_B in robot_geometries:
-                pairs.add((pair.id_A, pair.id_B))
-    manager = scene_graph.collision_filter_manager()
-    for side in SIDES:
-        # A gripper's fingers, tips and base never meet but through the mimic coupler; their
-        # boxes touch at the knuckles in every opening.
-        g = side[0]
-        names = [f"{side}_gripper_base_link"] + [
-            f"{g}_gripper_{f}_finger{t}" for f in "lr" for t in ("", "_tip")
-        ]
-        ids = [
-            i for n in names for i in plant.GetCollisionGeometriesForBody(plant.GetBodyByName(n))
-        ]
-        manager.Apply(CollisionFilterDeclaration().ExcludeWithin(GeometrySet(ids)))
-    for a, b in pairs:
-        manager.Apply(CollisionFilterDeclaration().ExcludeBetween(GeometrySet(a), GeometrySet(b)))
-
-
-def _set_arm_positions(plant, context, baxter, q_arm) -> None:
-    for side in SIDES:
-        for name, q in zip(arm_joint_names(side), q_arm, strict=True):
-            plant.GetJointByName(name, baxter).set_angle(context, q)
 
 
 def _export_ports(builder: DiagramBuilder, plant, baxter) -> None:

@@ -256,3 +256,92 @@ def baxter_control_plant(side: str = "right"):
     plant.Finalize()
     joints = tuple(plant.GetJointByName(n).index() for n in arm_joint_names(side))
     return plant, joints
+
+
+def reduced_urdf(active: tuple[str, ...], frozen: dict[str, float]) -> str:
+    """The converted URDF with every joint not in `active` fixed, at `frozen[name]` or 0.
+
+    A frozen revolute joint keeps its angle [rad] by rotating its origin about its axis; a
+    frozen prismatic joint [m] by translating it. Transmissions and mimic tags of frozen
+    joints are dropped. Walkouts use this to simulate one arm with nq = 7.
+    """
+    from pydrake.math import RollPitchYaw, RotationMatrix
+
+    root = ET.fromstring(baxter_model().urdf.read_text())
+    for joint in root.iterfind("joint"):
+        name, kind = joint.get("name"), joint.get("type")
+        if name in active or kind == "fixed":
+            continue
+        value = frozen.get(name, 0.0)
+        origin = joint.find("origin")
+        if origin is None:
+            origin = ET.SubElement(joint, "origin", rpy="0 0 0", xyz="0 0 0")
+        axis = np.array([float(v) for v in (joint.find("axis").get("xyz").split())])
+        rpy = [float(v) for v in origin.get("rpy", "0 0 0").split()]
+        xyz = np.array([float(v) for v in origin.get("xyz", "0 0 0").split()])
+        R = RotationMatrix(RollPitchYaw(rpy))
+        if kind == "prismatic":
+            xyz = xyz + R.multiply(axis * value)
+        else:
+            R = R.multiply(RotationMatrix(_axis_angle(axis, value)))
+        origin.set("rpy", " ".join(f"{v:.17g}" for v in RollPitchYaw(R).vector()))
+        origin.set("xyz", " ".join(f"{v:.17g}" for v in xyz))
+        joint.set("type", "fixed")
+        for tag in ("mimic", "limit", "axis", "dynamics"):
+            for element in joint.findall(tag):
+                joint.remove(element)
+    for transmission in root.findall("transmission"):
+        if transmission.find("joint").get("name") not in active:
+            root.remove(transmission)
+    for mesh in root.iterfind(".//mesh"):  # a URDF parsed from a string needs URIs
+        mesh.set("filename", Path(mesh.get("filename")).as_uri())
+    return ET.tostring(root, encoding="unicode")
+
+
+def _axis_angle(axis: np.ndarray, angle: float):
+    from pydrake.common.eigen_geometry import AngleAxis
+
+    return AngleAxis(angle, axis / np.linalg.norm(axis))
+
+
+def filter_robot_collisions(plant, scene_graph, baxter) -> None:
+    """Exclude robot-robot pairs that touch at the zero or the neutral pose (after Finalize).
+
+    Drake already filters bodies joined by a joint. Baxter's collision cylinders also overlap
+    non-adjacent neighbours (the shoulder and the torso, say) in every pose; only those
+    always-touching pairs are filtered, so real self-collision is still detected.
+    """
+    from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
+
+    context = plant.CreateDefaultContext()
+    robot_geometries = set()
+    for index in plant.GetBodyIndices(baxter):
+        robot_geometries.update(plant.GetCollisionGeometriesForBody(plant.get_body(index)))
+    pairs = set()
+    sg_context = scene_graph.CreateDefaultContext()
+    for q_arm in (np.zeros(7), np.array(NEUTRAL_ARM_Q)):
+        for side in SIDES:
+            for name, q in zip(arm_joint_names(side), q_arm, strict=True):
+                if plant.HasJointNamed(name, baxter) and plant.GetJointByName(name).num_positions():
+                    plant.GetJointByName(name, baxter).set_angle(context, q)
+        scene_graph.get_source_pose_port(plant.get_source_id()).FixValue(
+            sg_context, plant.get_geometry_pose_output_port().Eval(context)
+        )
+        query = scene_graph.get_query_output_port().Eval(sg_context)
+        for pair in query.ComputePointPairPenetration():
+            if pair.id_A in robot_geometries and pair.id_B in robot_geometries:
+                pairs.add((pair.id_A, pair.id_B))
+    manager = scene_graph.collision_filter_manager()
+    for side in SIDES:
+        # A gripper's fingers, tips and base never meet but through the mimic coupler; their
+        # boxes touch at the knuckles in every opening.
+        g = side[0]
+        names = [f"{side}_gripper_base_link"] + [
+            f"{g}_gripper_{f}_finger{t}" for f in "lr" for t in ("", "_tip")
+        ]
+        ids = [
+            i for n in names for i in plant.GetCollisionGeometriesForBody(plant.GetBodyByName(n))
+        ]
+        manager.Apply(CollisionFilterDeclaration().ExcludeWithin(GeometrySet(ids)))
+    for a, b in pairs:
+        manager.Apply(CollisionFilterDeclaration().ExcludeBetween(GeometrySet(a), GeometrySet(b)))

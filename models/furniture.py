@@ -313,3 +313,22 @@ def add_furniture(
     if missing:
         raise ModelError(f"{spec.sdf_url} lacks the parts: {', '.join(missing)}")
     return {p.name: by_part[p.name] for p in spec.parts}
+
+
+def part_sdf(spec: FurnitureSpec, part: str) -> str:
+    """A standalone SDFormat string of one part's nested model, at the identity pose.
+
+    Walkouts load only the parts they need (the held part and its target), not the whole
+    furniture; the model keeps the part's name, so its frames are named as in the station.
+    """
+    spec.part(part)
+    ET.register_namespace("drake", "http://drake.mit.edu")
+    root = ET.parse(url_to_path(spec.sdf_url)).getroot()
+    for model in root.iter("model"):
+        if model.get("name") == part and model is not root.find("model"):
+            for pose in model.findall("pose"):
+                model.remove(pose)
+            sdf = ET.Element("sdf", version=root.get("version", "1.9"))
+            sdf.append(model)
+            return ET.tostring(sdf, encoding="unicode")
+    raise ModelError(f"{spec.sdf_url} has no nested model {part!r}")

@@ -9,13 +9,8 @@ command never leaves the limits. It integrates the step on the commanded configu
 (integral action: a held part's weight cannot leave a steady-state error) and ramps the
 desired state linearly over the period, which the station's PD tracks.
 
-Convergence and bad progress (DESIGN §2, issue 3):
-- *met*: every controller's objective is met (each φ̃ ≤ 1, i.e. error ≤ tolerance);
-- *bad progress*: a local minimum, declared when the composed potential φ_a = Σ φ̃ has not
-  fallen below (1 − `progress`) of its best value for `window` consecutive updates while the
-  objectives are unmet, or at once when the applied step (after joint-limit handling) is
-  shorter than `min_step` [rad]. Judged on the step actually applied: an arm pinned at a
-  limit keeps a large raw command and makes no progress.
+*Met*, *bad progress*, the joint-limit handling and the joint-centring task are those of
+`ccb.composer.Composer`, shared with the kinematic walkouts.
 
 State (discrete, one vector): q_from (n), q_to (n), t_k, updates, met, bad, φ_a, best φ_a,
 stall count, φ_a at the first update, then φ̃ of each controller. Outputs: `desired_state`
@@ -30,13 +25,11 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
+from ccb.composer import Composer, ComposerSettings, Progress
 from ccb.composition import Composition
 from ccb.controllers import TaskStep
 from ccb.errors import ControllerError
-from ccb.nullspace import compose, step_bounds
 from ccb.systems.kinematics import ArmKinematics
-
-DEFAULT_PERIOD = 0.05  # [s] controller update period (20 Hz)
 
 
 class NullspaceComposition(LeafSystem):
@@ -46,25 +39,19 @@ class NullspaceComposition(LeafSystem):
         self,
         composition: Composition,
         kinematics: ArmKinematics,
-        period: float = DEFAULT_PERIOD,
-        formula: str = "task_priority",
-        window: int = 20,
-        progress: float = 0.01,
-        min_step: float = 1e-7,
-        margin: float = 0.01,
+        settings: ComposerSettings | None = None,
     ):
         super().__init__()
+        settings = settings or ComposerSettings()
         if not 1 <= len(composition) <= 4:
             raise ControllerError("a composition holds 1 to 4 controllers")
+        period = settings.period
         if not (math.isfinite(period) and period > 0):
             raise ControllerError(f"the update period must be positive, not {period!r}")
         self.set_name(f"composition[{composition.label}]")
         self.composition = composition
         self.period = period
-        self._formula = formula
-        self._window, self._progress, self._min_step = window, progress, min_step
-        self._margin = margin
-        self._q_lo, self._q_hi, self._v_max = kinematics.q_lo, kinematics.q_hi, kinematics.v_max
+        self._composer = Composer(kinematics.q_lo, kinematics.q_hi, kinematics.v_max, settings)
         n = self._n = kinematics.num_joints
         k = self._k = len(composition)
         self._arm_state = self.DeclareVectorInputPort("arm_state", 2 * n)
@@ -96,7 +83,7 @@ class NullspaceComposition(LeafSystem):
         q = self._arm_state.Eval(context)[: self._n]
         x[: self._n] = x[self._n : 2 * self._n] = q
         x[self._T] = context.get_time()
-        x[self._PHI] = x[self._BEST] = math.inf
+        x[self._PHI] = x[self._BEST] = x[self._PHI0] = math.inf
         state.get_mutable_vector().SetFromVector(x)
         return EventStatus.Succeeded()
 
@@ -104,34 +91,33 @@ class NullspaceComposition(LeafSystem):
         n, k = self._n, self._k
         x = context.get_discrete_state_vector().CopyToVector()
         steps = [port.Eval(context) for port in self._tasks]
-        phis = np.array([s.normalized for s in steps])
-        phi = float(phis.sum())
-        met = all(s.met for s in steps)
-        q_to = x[n : 2 * n]
-        dq = np.zeros(n)
-        if not met and not x[self._BAD]:
-            bounds = step_bounds(
-                q_to, self._q_lo, self._q_hi, self._v_max, self.period, self._margin
-            )
-            tasks = [(s.J, s.dx) for s in steps]
-            dq = compose(tasks, bounds, formula=self._formula).dq
-        stall = x[self._STALL]
-        if phi < (1.0 - self._progress) * x[self._BEST]:
-            x[self._BEST], stall = phi, 0
-        else:
-            stall += 1
-        bad = not met and (stall >= self._window or float(np.linalg.norm(dq)) < self._min_step)
+        progress = self._progress_of(x)
+        q_to = x[n : 2 * n].copy()
+        dq = self._composer.step(steps, q_to, progress)
         x[:n] = q_to
         x[n : 2 * n] = q_to + dq
         x[self._T] = context.get_time()
-        x[self._U] += 1
-        x[self._MET], x[self._BAD] = float(met), float(bad or x[self._BAD])
-        x[self._PHI], x[self._STALL] = phi, stall
-        if x[self._U] == 1:
-            x[self._PHI0] = phi
-        x[-k:] = phis
+        x[self._U], x[self._MET], x[self._BAD] = (
+            progress.updates,
+            progress.met,
+            progress.bad_progress,
+        )
+        x[self._PHI], x[self._BEST], x[self._STALL] = progress.phi, progress.best, progress.stall
+        x[self._PHI0] = progress.phi_start
+        x[-k:] = [t.normalized for t in steps]
         state.get_mutable_vector().SetFromVector(x)
         return EventStatus.Succeeded()
+
+    def _progress_of(self, x: np.ndarray) -> Progress:
+        return Progress(
+            updates=int(x[self._U]),
+            phi=x[self._PHI],
+            phi_start=x[self._PHI0],
+            best=x[self._BEST],
+            stall=int(x[self._STALL]),
+            met=bool(x[self._MET]),
+            bad_progress=bool(x[self._BAD]),
+        )
 
     def _calc_desired_state(self, context, output: BasicVector) -> None:
         n = self._n

@@ -1,0 +1,414 @@
+"""Walkouts: one composition run from a random start s to a random goal s' (Eq. 1).
+
+A walkout samples, from its own seed (``ccb.estimates.walkout_seed``):
+
+- the goal s': an arm configuration q' uniform within the URDF limits and collision-free;
+  the goal of each frame controller is the pose the held part's site takes at q', and the
+  screw goal is the wrist angle of q'. Every goal is reachable by construction, and all the
+  controllers' goals agree;
+- the start s: a configuration q uniform within the limits, collision-free with the target
+  part placed at the goal (its site on the held part's site at q').
+
+It runs the composition for at most T updates, stopping early on *met* or *bad progress*.
+
+Contact: the start and goal are rejected when the robot collides with itself, the held part
+or the target (only pairs that touch in every pose are filtered, as in the station). While a
+walkout runs, contact is simulated between the objects (held part and target) and between
+the robot and the target, but not within the robot nor between the robot and the part it
+holds. Reactive potential-field controllers have no self-collision avoidance, and the
+connect actions these estimates serve run near their target, where self-contact does not
+arise; with it, uniform random walkouts mostly measure Baxter's self-collision cylinders.
+Measured (insert, pos ◁ rot, 40 dynamic walkouts): p̂ 0.35 with self-contact, 0.75
+without, against 0.72 kinematic. The paper attributes its failures to joint limits and
+collisions between objects.
+
+Fidelity:
+
+- ``dynamic``: a walkout plant reduced to what a walkout needs: Baxter with only the active
+  arm's 7 joints (every other joint frozen at the neutral pose, fingers open), the held
+  part welded to the gripper by a joint at its grasp, the target part as a gravity-free
+  obstacle at the goal, point contact, SAP (TAMSI ignores PD gains, and Drake deprecates
+  it), PD on the arm as in the station. The robot's gravity is off, as in the station.
+- ``kinematic``: the same controllers and composer, the command integrated on the arm's
+  kinematics with perfect tracking and no dynamics or contact.
+
+A `WalkoutWorker` builds its diagrams once and reuses one Simulator and context per
+composition across walkouts: it resets time and state, fixes the goals, calls
+`Initialize()`, and a monitor stops the run early.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import traceback
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
+from pydrake.math import RigidTransform
+from pydrake.multibody.math import SpatialVelocity
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
+from pydrake.multibody.tree import PdControllerGains
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus
+
+from ccb.composer import Composer, ComposerSettings, Progress
+from ccb.composition import Composition
+from ccb.controllers import controllers_from_basis
+from ccb.errors import ControllerError, ModelError
+from ccb.estimates import WalkoutResult, walkout_seed
+from ccb.models.baxter import (
+    FINGER_OPEN,
+    NEUTRAL_ARM_Q,
+    SIDES,
+    arm_joint_names,
+    baxter_model,
+    filter_robot_collisions,
+    finger_joint_names,
+    gripper_frame_name,
+    reduced_urdf,
+)
+from ccb.models.furniture import load_furniture, make_parser, part_sdf
+from ccb.stats import Outcome
+from ccb.systems.composition import NullspaceComposition
+from ccb.systems.controllers import ControllerSystem
+from ccb.systems.kinematics import ArmKinematics
+
+FIDELITIES = ("dynamic", "kinematic")
+DEFAULT_PART = {"insert": "column", "screw": "leg0"}
+
+
+@dataclass(frozen=True)
+class WalkoutConfig:
+    """Everything a walkout worker is built from (picklable, so workers can rebuild it)."""
+
+    furniture: str = "swivel_chair"
+    action: str = "insert"
+    part: str = ""  # the held part; "" = the action's default (column, leg0)
+    fidelity: str = "dynamic"
+    steps: int = 300  # T: controller updates at most
+    time_step: float = 0.01  # [s] walkout plant step
+    settings: ComposerSettings = field(default_factory=ComposerSettings)
+    side: str = "right"
+    arm_kp: float = 400.0  # [N m/rad]
+    arm_kd: float = 40.0  # [N m s/rad]
+    sample_tries: int = 1000  # rejection-sampling budget for one collision-free configuration
+
+    def validate(self) -> WalkoutConfig:
+        if self.fidelity not in FIDELITIES:
+            raise ControllerError(
+                f"unknown fidelity {self.fidelity!r}; choose dynamic or kinematic"
+            )
+        if not (isinstance(self.steps, int) and self.steps > 0):
+            raise ControllerError(f"steps must be a positive integer, not {self.steps!r}")
+        if not (math.isfinite(self.time_step) and self.time_step > 0):
+            raise ControllerError(f"the time step must be positive, not {self.time_step!r}")
+        if self.side not in SIDES:
+            raise ControllerError(f"unknown arm side {self.side!r}")
+        return self
+
+
+@dataclass(frozen=True)
+class ConnectTask:
+    """What an action instance drives: `part_site` of the held `part` onto `target_site`."""
+
+    action: str
+    part: str
+    target: str
+    part_site: str
+    target_site: str
+    angles: tuple[float, ...]  # [deg] allowed rotations about the site z axis; () = any
+
+
+def connect_task(spec, action: str, part: str | None = None) -> ConnectTask:
+    """The connection of furniture `spec` that `action` makes with `part` (default: first)."""
+    part = part or DEFAULT_PART.get(action)
+    for c in spec.connections:
+        if c.action == action and (part is None or c.part == part):
+            return ConnectTask(action, c.part, c.target, c.part_site, c.target_site, c.angles)
+    raise ControllerError(
+        f"furniture {spec.name!r} has no {action!r} connection" + (f" for {part!r}" if part else "")
+    )
+
+
+def _build_plant(builder, config: WalkoutConfig, task: ConnectTask):
+    """The reduced walkout plant (finalized): one arm, the held part, the target obstacle."""
+    plant_config = MultibodyPlantConfig(
+        time_step=config.time_step, discrete_contact_approximation="sap", contact_model="point"
+    )
+    plant, scene_graph = AddMultibodyPlant(plant_config, builder)
+    active = arm_joint_names(config.side)
+    frozen = {}
+    for side in SIDES:
+        frozen.update(zip(arm_joint_names(side), NEUTRAL_ARM_Q, strict=True))
+        frozen.update(zip(finger_joint_names(side), (FINGER_OPEN, -FINGER_OPEN), strict=True))
+    (arm,) = Parser(plant).AddModelsFromString(reduced_urdf(active, frozen), "urdf")
+    base = RigidTransform([0.0, 0.0, baxter_model().base_height])
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base", arm), base)
+    plant.set_gravity_enabled(arm, False)
+    effort = baxter_model().effort_limits
+    for name in active:
+        actuator = plant.AddJointActuator(name, plant.GetJointByName(name, arm), effort[name])
+        actuator.set_controller_gains(PdControllerGains(p=config.arm_kp, d=config.arm_kd))
+    spec = load_furniture(config.furniture)
+    parser = make_parser(plant)
+    (part,) = parser.AddModelsFromString(part_sdf(spec, task.part), "sdf")
+    (target,) = parser.AddModelsFromString(part_sdf(spec, task.target), "sdf")
+    # The held part rides on the gripper: a weld joint at its grasp, no constraint needed.
+    gripper = plant.GetFrameByName(gripper_frame_name(config.side), arm)
+    plant.WeldFrames(gripper, plant.GetFrameByName("grasp", part))
+    plant.set_gravity_enabled(target, False)  # an obstacle placed at the goal
+    plant.Finalize()
+    filter_robot_collisions(plant, scene_graph, arm)
+    part_body = plant.GetBodyByName(task.part, part)
+    target_body = plant.GetBodyByName(task.target, target)
+    return plant, scene_graph, (arm, part_body, target_body)
+
+
+class WalkoutDiagram(Diagram):
+    """The walkout plant, with one composition driving the arm when one is given."""
+
+    def __init__(
+        self, config: WalkoutConfig, task: ConnectTask, composition=None, controllers=None
+    ):
+        super().__init__()
+        builder = DiagramBuilder()
+        self.plant, self.scene_graph, (self.arm, self.part_body, self.target_body) = _build_plant(
+            builder, config, task
+        )
+        self.composer = None
+        self.controllers: dict[str, ControllerSystem] = {}
+        if composition is not None:
+            kin = ArmKinematics(config.side)
+            composer = builder.AddSystem(NullspaceComposition(composition, kin, config.settings))
+            arm_state = self.plant.get_state_output_port(self.arm)
+            builder.Connect(arm_state, composer.GetInputPort("arm_state"))
+            for name in composition.priority:
+                system = builder.AddSystem(ControllerSystem(name, controllers[name], kin))
+                builder.Connect(arm_state, system.GetInputPort("arm_state"))
+                builder.Connect(system.GetOutputPort("task"), composer.GetInputPort(f"task_{name}"))
+                builder.ExportInput(system.GetInputPort("goal"), f"goal_{name}")
+                builder.ExportInput(system.GetInputPort("grasp"), f"grasp_{name}")
+                self.controllers[name] = system
+            desired = self.plant.get_desired_state_input_port(self.arm)
+            builder.Connect(composer.GetOutputPort("desired_state"), desired)
+            self.composer = composer
+        else:
+            builder.ExportInput(self.plant.get_desired_state_input_port(self.arm), "desired_state")
+        if composition is not None:
+            self._exclude_robot_contacts()
+        builder.ExportOutput(self.scene_graph.get_query_output_port(), "query_object")
+        builder.BuildInto(self)
+
+    def _exclude_robot_contacts(self) -> None:
+        """Let the moving arm pass through itself and the held part (see the module note)."""
+        plant = self.plant
+        robot = [
+            g
+            for b in plant.GetBodyIndices(self.arm)
+            for g in plant.GetCollisionGeometriesForBody(plant.get_body(b))
+        ]
+        part = plant.GetCollisionGeometriesForBody(self.part_body)
+        manager = self.scene_graph.collision_filter_manager()
+        manager.Apply(CollisionFilterDeclaration().ExcludeWithin(GeometrySet(robot)))
+        manager.Apply(
+            CollisionFilterDeclaration().ExcludeBetween(GeometrySet(robot), GeometrySet(part))
+        )
+
+
+@dataclass
+class _Run:
+    """A composition's reusable simulation: diagram, simulator and context."""
+
+    diagram: WalkoutDiagram
+    simulator: Simulator
+    context: object
+    composer_context: object
+    plant_context: object
+
+
+class WalkoutWorker:
+    """Runs walkouts of any composition of one action, reusing its diagrams and simulators."""
+
+    def __init__(self, config: WalkoutConfig, basis=None):
+        from ccb.basis import default_basis
+
+        self.config = config.validate()
+        self.basis = basis or default_basis()
+        if config.action not in self.basis.connect_actions:
+            raise ControllerError(f"{config.action!r} is not a connect action of the basis")
+        self.task = connect_task(
+            load_furniture(config.furniture), config.action, config.part or None
+        )
+        self.allowed = self.basis.causal(config.action).controllers
+        self.controllers = controllers_from_basis(self.basis, self.allowed)
+        self.kinematics = ArmKinematics(config.side)
+        self._checker = WalkoutDiagram(config, self.task)
+        self._checker_context = self._checker.CreateDefaultContext()
+        self._checker_plant = self._checker.plant.GetMyMutableContextFromRoot(self._checker_context)
+        X_PG = self._checker.plant.GetFrameByName("grasp").GetFixedPoseInBodyFrame()
+        X_PF = self._checker.plant.GetFrameByName(self.task.part_site).GetFixedPoseInBodyFrame()
+        self.X_GF = X_PG.InvertAndCompose(X_PF)  # the held part's site in the gripper frame
+        X_TS = self._checker.plant.GetFrameByName(self.task.target_site).GetFixedPoseInBodyFrame()
+        self._X_ST = X_TS.inverse()  # the target's body in its site frame
+        self._runs: dict[Composition, _Run] = {}
+
+    # --- sampling ---------------------------------------------------------------------
+
+    def _target_pose(self, q_goal: np.ndarray) -> RigidTransform:
+        """X_WT: the target placed so its site coincides with the held part's site at q'."""
+        return self.site_pose(q_goal).multiply(self._X_ST)
+
+    def site_pose(self, q: np.ndarray) -> RigidTransform:
+        """X_WF of the held part's site at arm angles q [rad]."""
+        return self.kinematics.gripper_pose(q).multiply(self.X_GF)
+
+    def collision_free(self, q: np.ndarray, X_WT: RigidTransform, depth: float = 1e-3) -> bool:
+        """No pair of unfiltered geometries penetrates deeper than `depth` [m]."""
+        plant, ctx = self._checker.plant, self._checker_plant
+        plant.SetPositions(ctx, self._checker.arm, q)
+        plant.SetFreeBodyPose(ctx, self._checker.target_body, X_WT)
+        query = self._checker.GetOutputPort("query_object").Eval(self._checker_context)
+        return not any(p.depth > depth for p in query.ComputePointPairPenetration())
+
+    def sample(self, rng: np.random.Generator):
+        """(q_start, q_goal, X_WT): collision-free uniform start and goal, target at the goal."""
+        kin, tries = self.kinematics, self.config.sample_tries
+        for _ in range(tries):
+            q_goal = rng.uniform(kin.q_lo, kin.q_hi)
+            X_WT = self._target_pose(q_goal)  # the held part touches the target there
+            if self.collision_free(q_goal, X_WT):
+                break
+        else:
+            raise ModelError(f"no collision-free goal configuration in {tries} samples")
+        for _ in range(tries):
+            q_start = rng.uniform(kin.q_lo, kin.q_hi)
+            if self.collision_free(q_start, X_WT):
+                return q_start, q_goal, X_WT
+        raise ModelError(f"no collision-free start configuration in {tries} samples")
+
+    def goals(self, q_start: np.ndarray, q_goal: np.ndarray) -> dict:
+        """Each controller's goal: the site pose at q' (4x4), or the joint angle of q'."""
+        X = self.site_pose(q_goal)
+        goals = {}
+        for name, c in self.controllers.items():
+            goals[name] = float(q_goal[c.joint]) if c.goal_type == "joint" else X
+        return goals
+
+    # --- runs -------------------------------------------------------------------------
+
+    def run(self, composition, index: int = 0, seed: int = 0, start=None) -> WalkoutResult:
+        """One walkout of `composition`; `start` = (q_start, q_goal, X_WT) overrides sampling.
+
+        Never raises: a failure inside the walkout is recorded as outcome `failed`.
+        """
+        composition = Composition.parse(composition)
+        label = composition.label
+        wseed = walkout_seed(seed, label, index)
+        started = time.perf_counter()
+        try:
+            composition.validate_for(self.allowed)
+            q_start, q_goal, X_WT = start or self.sample(np.random.default_rng(wseed))
+            goals = self.goals(q_start, q_goal)
+            if self.config.fidelity == "kinematic":
+                progress = self._run_kinematic(composition, q_start, goals)
+            else:
+                progress = self._run_dynamic(composition, q_start, goals, X_WT)
+            outcome = (
+                Outcome.MET
+                if progress.met
+                else Outcome.BAD_PROGRESS
+                if progress.bad_progress
+                else Outcome.PARTIAL
+            )
+            return WalkoutResult(
+                label, index, wseed, outcome, progress.phi_start, progress.phi,
+                progress.updates, time.perf_counter() - started,
+            )  # fmt: skip
+        except Exception as e:  # a worker fault is a failed walkout, not a crashed run
+            error = f"{type(e).__name__}: {e}".splitlines()[0]
+            return WalkoutResult(
+                label, index, wseed, Outcome.FAILED, math.nan, math.nan, 0,
+                time.perf_counter() - started, error or traceback.format_exc(limit=1),
+            )  # fmt: skip
+
+    def _frame_goal(self, goal):
+        return goal.GetAsMatrix4() if isinstance(goal, RigidTransform) else goal
+
+    def _run_kinematic(self, composition: Composition, q_start, goals) -> Progress:
+        """Integrate the composed command with perfect tracking; no dynamics, no contact."""
+        kin = self.kinematics
+        composer = Composer(kin.q_lo, kin.q_hi, kin.v_max, self.config.settings)
+        controllers = [self.controllers[n] for n in composition.priority]
+        goal_values = [self._frame_goal(goals[n]) for n in composition.priority]
+        q = np.array(q_start, dtype=float)
+        progress = Progress()
+        for _ in range(self.config.steps):
+            frame = kin.frame_state(q, self.X_GF)
+            steps = [c.step(frame, g) for c, g in zip(controllers, goal_values, strict=True)]
+            q = q + composer.step(steps, q, progress)
+            if progress.done:
+                break
+        return progress
+
+    def _simulation(self, composition: Composition) -> _Run:
+        if (run := self._runs.get(composition)) is None:
+            diagram = WalkoutDiagram(self.config, self.task, composition, self.controllers)
+            context = diagram.CreateDefaultContext()
+            for name in composition.priority:
+                diagram.GetInputPort(f"grasp_{name}").FixValue(context, self.X_GF)
+            simulator = Simulator(diagram, context)
+            sub = diagram.composer.GetMyContextFromRoot(context)
+            run = _Run(
+                diagram, simulator, context, sub, diagram.plant.GetMyMutableContextFromRoot(context)
+            )
+            self._runs[composition] = run
+        return run
+
+    def _run_dynamic(self, composition: Composition, q_start, goals, X_WT) -> Progress:
+        run = self._simulation(composition)
+        d, context = run.diagram, run.context
+        context.SetTime(0.0)
+        d.plant.SetPositions(run.plant_context, d.arm, q_start)
+        d.plant.SetVelocities(run.plant_context, d.arm, np.zeros(len(q_start)))
+        d.plant.SetFreeBodyPose(run.plant_context, d.target_body, X_WT)
+        d.plant.SetFreeBodySpatialVelocity(run.plant_context, d.target_body, SpatialVelocity.Zero())
+        for name in composition.priority:
+            goal = goals[name]
+            d.GetInputPort(f"goal_{name}").FixValue(
+                context, [goal] if isinstance(goal, float) else goal
+            )
+        composer, sub, steps = d.composer, run.composer_context, self.config.steps
+        status = composer.GetOutputPort("status")
+
+        def monitor(_):
+            x = status.Eval(sub)
+            if x[1] or x[2] or x[3] >= steps:
+                return EventStatus.ReachedTermination(composer, "walkout done")
+            return EventStatus.DidNothing()
+
+        run.simulator.set_monitor(monitor)
+        run.simulator.Initialize()
+        run.simulator.AdvanceTo((steps + 0.5) * composer.period)
+        s = composer.status(context)
+        return Progress(
+            updates=s["updates"], phi=s["phi"], phi_start=s["phi_start"],
+            met=s["met"], bad_progress=s["bad_progress"],
+        )  # fmt: skip
+
+    def pointwise(self, composition, index: int = 0, seed: int = 0) -> float:
+        """The paper's point-wise prediction from one sampled (s, s'): one controller update."""
+        from ccb.nullspace import pointwise_prediction
+
+        composition = Composition.parse(composition).validate_for(self.allowed)
+        rng = np.random.default_rng(walkout_seed(seed, composition.label, index))
+        q_start, q_goal, _ = self.sample(rng)
+        goals = self.goals(q_start, q_goal)
+        frame = self.kinematics.frame_state(q_start, self.X_GF)
+        steps = [
+            self.controllers[n].step(frame, self._frame_goal(goals[n]))
+            for n in composition.priority
+        ]
+        return pointwise_prediction([(t.J, t.dx) for t in steps])
