@@ -41,7 +41,7 @@ class ComposerSettings:
     progress: float = 0.01  # fraction of φ_a that counts as progress
     min_step: float = 1e-7  # [rad] an applied step shorter than this is no step
     margin: float = 0.01  # [rad] kept from each position limit
-    centering: float = 0.2  # gain of the joint-centring task; 0 turns it off
+    centering: float = 0.05  # gain of the joint-centring task; 0 turns it off
 
 
 @dataclass

@@ -211,19 +211,27 @@ def set_goals(diagram: ComposeDiagram, context, goals: Mapping, X_GF: RigidTrans
     diagram.GetInputPort("grasp").FixValue(context, X_GF)
 
 
-def run_until_done(diagram: ComposeDiagram, simulator: Simulator, steps: int) -> dict:
+def run_until_done(
+    diagram: ComposeDiagram, simulator: Simulator, steps: int, record_q: bool = False
+) -> dict:
     """Advance until the composition is met, makes bad progress, or has made `steps` updates.
 
     Returns the composition's status, the potentials φ̃ logged at every update, and the
-    wall and simulated seconds.
+    wall and simulated seconds; with `record_q`, also the measured arm angles [rad] at every
+    plant step (`q`, one row per step).
     """
     context = simulator.get_context()
     composer = diagram.composition
     sub = composer.GetMyContextFromRoot(context)
     log: list[list[float]] = []
     names = composer.composition.priority
+    q_log: list[np.ndarray] = []
+    arm_state = diagram.GetOutputPort("arm_state")
+    n = diagram.kinematics.num_joints
 
     def monitor(root_context):
+        if record_q:
+            q_log.append(arm_state.Eval(root_context)[:n].copy())
         x = composer.GetOutputPort("status").Eval(sub)
         updates = int(x[3])
         if updates > len(log):
@@ -242,9 +250,11 @@ def run_until_done(diagram: ComposeDiagram, simulator: Simulator, steps: int) ->
         sim_s=context.get_time() - t0,
         log={
             "t": [row[0] for row in log],
-            **{n: [row[1 + i] for row in log] for i, n in enumerate(names)},
+            **{c: [row[1 + i] for row in log] for i, c in enumerate(names)},
         },
     )
+    if record_q:
+        status["q"] = np.array(q_log)
     return status
 
 
@@ -287,6 +297,7 @@ def run_compose(
     X_WGoal = RigidTransform(
         nearest_allowed(X_WF.rotation(), X_WT.rotation(), task.angles), X_WT.translation()
     )
+    diagram.kinematics.check_reachable(X_WGoal.translation(), X_GF)
     set_goals(diagram, context, goals_for(diagram, X_WGoal, q0), X_GF)
     simulator = Simulator(diagram, context)
     visualizer = find_visualizer(diagram)

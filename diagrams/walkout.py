@@ -232,7 +232,9 @@ class _Run:
 class WalkoutWorker:
     """Runs walkouts of any composition of one action, reusing its diagrams and simulators."""
 
-    def __init__(self, config: WalkoutConfig, basis=None):
+    def __init__(self, config: WalkoutConfig, basis=None, controllers=None):
+        """`controllers` (name -> Controller) replaces the action's own, e.g. to walk out a
+        single controller or one of a user's; the held part and target stay the action's."""
         from ccb.basis import default_basis
 
         self.config = config.validate()
@@ -242,8 +244,11 @@ class WalkoutWorker:
         self.task = connect_task(
             load_furniture(config.furniture), config.action, config.part or None
         )
-        self.allowed = self.basis.causal(config.action).controllers
-        self.controllers = controllers_from_basis(self.basis, self.allowed)
+        if controllers is None:
+            names = self.basis.causal(config.action).controllers
+            controllers = controllers_from_basis(self.basis, names)
+        self.controllers = dict(controllers)
+        self.allowed = tuple(self.controllers)
         self.kinematics = ArmKinematics(config.side)
         self._checker = WalkoutDiagram(config, self.task)
         self._checker_context = self._checker.CreateDefaultContext()
@@ -311,6 +316,7 @@ class WalkoutWorker:
         try:
             composition.validate_for(self.allowed)
             q_start, q_goal, X_WT = start or self.sample(np.random.default_rng(wseed))
+            self.kinematics.check_reachable(self.site_pose(q_goal).translation(), self.X_GF)
             goals = self.goals(q_start, q_goal)
             if self.config.fidelity == "kinematic":
                 progress = self._run_kinematic(composition, q_start, goals)

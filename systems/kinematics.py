@@ -13,6 +13,7 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.tree import JacobianWrtVariable
 
 from ccb.controllers import FrameState
+from ccb.errors import ControllerError
 from ccb.models.baxter import baxter_control_plant, gripper_frame_name
 
 
@@ -38,6 +39,23 @@ class ArmKinematics:
         self.v_max = np.array([j.velocity_upper_limits()[0] for j in joints])  # [rad/s]
         self._memo_q = None
         self._memo: dict = {}
+        shoulder = self.plant.GetJointByName(f"{side}_s1").frame_on_parent()
+        self.p_WShoulder = shoulder.CalcPoseInWorld(self._context).translation()  # [m]
+        rng = np.random.default_rng(0)  # the reach, sampled once, deterministically
+        self.reach = max(
+            float(np.linalg.norm(self.gripper_pose(q).translation() - self.p_WShoulder))
+            for q in rng.uniform(self.q_lo, self.q_hi, (500, self.num_joints))
+        )  # [m] from the shoulder to the gripper frame, at most
+
+    def check_reachable(self, p_WF: np.ndarray, X_GF: RigidTransform) -> None:
+        """Raise ControllerError when F cannot reach p_WF [m] for any arm configuration."""
+        distance = float(np.linalg.norm(np.asarray(p_WF) - self.p_WShoulder))
+        limit = self.reach + float(np.linalg.norm(X_GF.translation()))
+        if not np.all(np.isfinite(p_WF)) or distance > limit:
+            raise ControllerError(
+                f"the goal at {np.round(p_WF, 3).tolist()} m is outside the {self.side} arm's "
+                f"workspace ({distance:.2f} m from the shoulder; the arm reaches {limit:.2f} m)"
+            )
 
     @property
     def num_joints(self) -> int:
