@@ -60,7 +60,7 @@ class Controller:
     max_step: float = 0.02
 
     kind: ClassVar[str] = ""
-    goal_type: ClassVar[str] = "pose"  # "pose" (a 4x4 X_WGoal) or "joint" (a target angle)
+    goal_type: ClassVar[str] = "pose"  # "pose" (a FrameGoal or 4x4) or "joint" (an angle)
 
     def __post_init__(self):
         for name in ("tolerance", "gain", "max_step"):
@@ -72,6 +72,52 @@ class Controller:
 
     def step(self, frame: FrameState, goal) -> TaskStep:
         raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class FrameGoal:
+    """A goal pose X_WG for a frame controller, with the goal's symmetry about its z axis.
+
+    angles: None, the exact orientation; a tuple of allowed rotations [deg] about z (a
+    connection site's), the nearest of them at each update; (), any rotation about z, so only
+    the z axes are aligned (a screwed connection: screwing turns the part about that axis).
+    """
+
+    X_WG: np.ndarray  # (4, 4)
+    angles: tuple[float, ...] | None = None
+
+    @staticmethod
+    def of(goal) -> FrameGoal:
+        return goal if isinstance(goal, FrameGoal) else FrameGoal(np.asarray(goal))
+
+    @property
+    def p(self) -> np.ndarray:
+        return self.X_WG[:3, 3]
+
+    def rotation_task(self, R_WF: np.ndarray, J_w: np.ndarray):
+        """(error ω [rad], its Jacobian rows) for aligning F with this goal."""
+        R_WG = self.X_WG[:3, :3]
+        if self.angles == ():
+            z_f, z_g = R_WF[:, 2], R_WG[:, 2]
+            axis = np.cross(z_f, z_g)
+            s, c = float(np.linalg.norm(axis)), float(z_f @ z_g)
+            angle = math.atan2(s, c)
+            if s < 1e-12:
+                w = np.zeros(3) if c > 0 else math.pi * R_WG[:, 0]
+            else:
+                w = angle / s * axis
+            P = R_WG[:, :2].T  # only the two rotations that tilt z matter
+            return P @ w, P @ J_w
+        if self.angles:
+            R_GF = R_WG.T @ R_WF
+            yaw = math.atan2(R_GF[1, 0], R_GF[0, 0])
+            best = min(
+                (math.radians(a) for a in self.angles),
+                key=lambda a: abs(math.remainder(yaw - a, 2 * math.pi)),
+            )
+            c, s = math.cos(best), math.sin(best)
+            R_WG = R_WG @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return rotation_error(R_WF, R_WG), J_w
 
 
 def _capped(v: np.ndarray, cap: float) -> np.ndarray:
@@ -103,7 +149,7 @@ class PositionController(Controller):
     kind: ClassVar[str] = "pos"
 
     def step(self, frame: FrameState, goal) -> TaskStep:
-        e = np.asarray(goal)[:3, 3] - frame.p_WF
+        e = FrameGoal.of(goal).p - frame.p_WF
         dist = math.sqrt(float(e @ e))
         dx = _capped(self.gain * e, self.max_step)
         n = (dist / self.tolerance) ** 2
@@ -119,11 +165,11 @@ class RotationController(Controller):
     kind: ClassVar[str] = "rot"
 
     def step(self, frame: FrameState, goal) -> TaskStep:
-        w = rotation_error(frame.R_WF, np.asarray(goal)[:3, :3])
+        w, J = FrameGoal.of(goal).rotation_task(frame.R_WF, frame.J_WF[:3])
         angle = math.sqrt(float(w @ w))  # = 2 arccos(|q·q_goal|)
         dx = _capped(self.gain * w, self.max_step)
         n = (angle / self.tolerance) ** 2
-        return TaskStep(frame.J_WF[:3], dx, angle, n, angle <= self.tolerance)
+        return TaskStep(J, dx, angle, n, angle <= self.tolerance)
 
 
 @dataclass(frozen=True)
@@ -137,16 +183,17 @@ class PoseController(Controller):
     kind: ClassVar[str] = "pose"
 
     def step(self, frame: FrameState, goal) -> TaskStep:
-        goal = np.asarray(goal)
-        w = rotation_error(frame.R_WF, goal[:3, :3])
-        e = goal[:3, 3] - frame.p_WF
+        goal = FrameGoal.of(goal)
+        w, J_w = goal.rotation_task(frame.R_WF, frame.J_WF[:3])
+        e = goal.p - frame.p_WF
         angle, dist = math.sqrt(float(w @ w)), math.sqrt(float(e @ e))
         dx = np.concatenate(
             [_capped(self.gain * w, self.max_angle_step), _capped(self.gain * e, self.max_step)]
         )
         n = (dist / self.tolerance) ** 2 + (angle / self.angle_tolerance) ** 2
         met = dist <= self.tolerance and angle <= self.angle_tolerance
-        return TaskStep(frame.J_WF, dx, 0.5 * (dist * dist + angle * angle), n, met)
+        J = np.vstack([J_w, frame.J_WF[3:]])
+        return TaskStep(J, dx, 0.5 * (dist * dist + angle * angle), n, met)
 
 
 @dataclass(frozen=True)

@@ -12,20 +12,20 @@ stopping early when the composition meets its objectives or makes bad progress.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus
 from pydrake.systems.primitives import ConstantVectorSource
 
 from ccb.composer import ComposerSettings
 from ccb.composition import Composition
-from ccb.controllers import Controller, ScrewController, controllers_from_basis
+from ccb.controllers import Controller, FrameGoal, ScrewController, controllers_from_basis
 from ccb.diagrams.scenario import Scenario
 from ccb.diagrams.station import Station, build_station
 from ccb.errors import ControllerError, ModelError
@@ -171,21 +171,11 @@ def sample_start(diagram, context, rng, part: str, side="right", tries: int = 50
     raise ModelError(f"no collision-free start with {part!r} in hand in {tries} samples")
 
 
-def nearest_allowed(R_WF: RotationMatrix, R_WT: RotationMatrix, angles) -> RotationMatrix:
-    """The target orientation R_WT Rz(a) nearest R_WF over the allowed angles a [deg].
-
-    An empty list allows any rotation about the site z axis: the yaw that best matches.
-    """
-    R_TF = R_WT.inverse().multiply(R_WF).matrix()
-    yaw = math.atan2(R_TF[1, 0], R_TF[0, 0])
-    if angles:
-        candidates = [math.radians(a) for a in angles]
-        yaw = min(candidates, key=lambda a: abs(math.remainder(yaw - a, 2 * math.pi)))
-    return R_WT.multiply(RotationMatrix.MakeZRotation(yaw))
-
-
-def goals_for(diagram: ComposeDiagram, X_WGoal: RigidTransform, q_start, q_goal_wrist=None):
-    """Each controller's goal: X_WGoal for frame controllers; for screw q_init + θ [rad]."""
+def goals_for(
+    diagram: ComposeDiagram, X_WGoal: RigidTransform, q_start, q_goal_wrist=None, angles=None
+):
+    """Each controller's goal: a FrameGoal at X_WGoal with the site's allowed `angles` [deg]
+    about z (None: exact; (): any) for frame controllers; for screw q_init + θ [rad]."""
     goals = {}
     for name, system in diagram.controllers.items():
         c = system.controller
@@ -199,7 +189,7 @@ def goals_for(diagram: ComposeDiagram, X_WGoal: RigidTransform, q_start, q_goal_
             else:
                 raise ControllerError(f"controller {name!r} needs a joint goal")
         else:
-            goals[name] = X_WGoal
+            goals[name] = FrameGoal(X_WGoal.GetAsMatrix4(), angles)
     return goals
 
 
@@ -207,7 +197,7 @@ def set_goals(diagram: ComposeDiagram, context, goals: Mapping, X_GF: RigidTrans
     """Fix the diagram's goal and grasp inputs in `context`."""
     for name, goal in goals.items():
         port = diagram.GetInputPort(f"goal_{name}")
-        port.FixValue(context, [goal] if isinstance(goal, float) else goal)
+        port.FixValue(context, [goal] if isinstance(goal, float) else AbstractValue.Make(goal))
     diagram.GetInputPort("grasp").FixValue(context, X_GF)
 
 
@@ -292,13 +282,9 @@ def run_compose(
     station = diagram.station
     plant_context = station.plant.GetMyContextFromRoot(context)
     X_GF = site_in_gripper(station, task.part, task.part_site)
-    X_WT = station.frame(task.target, task.target_site).CalcPoseInWorld(plant_context)
-    X_WF = station.frame(task.part, task.part_site).CalcPoseInWorld(plant_context)
-    X_WGoal = RigidTransform(
-        nearest_allowed(X_WF.rotation(), X_WT.rotation(), task.angles), X_WT.translation()
-    )
+    X_WGoal = station.frame(task.target, task.target_site).CalcPoseInWorld(plant_context)
     diagram.kinematics.check_reachable(X_WGoal.translation(), X_GF)
-    set_goals(diagram, context, goals_for(diagram, X_WGoal, q0), X_GF)
+    set_goals(diagram, context, goals_for(diagram, X_WGoal, q0, angles=task.angles), X_GF)
     simulator = Simulator(diagram, context)
     visualizer = find_visualizer(diagram)
     if visualizer is not None:

@@ -45,6 +45,7 @@ import traceback
 from dataclasses import dataclass, field
 
 import numpy as np
+from pydrake.common.value import AbstractValue
 from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
 from pydrake.math import RigidTransform
 from pydrake.multibody.math import SpatialVelocity
@@ -56,7 +57,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus
 
 from ccb.composer import Composer, ComposerSettings, Progress
 from ccb.composition import Composition
-from ccb.controllers import controllers_from_basis
+from ccb.controllers import FrameGoal, controllers_from_basis
 from ccb.errors import ControllerError, ModelError
 from ccb.estimates import WalkoutResult, walkout_seed
 from ccb.models.baxter import (
@@ -295,8 +296,9 @@ class WalkoutWorker:
         raise ModelError(f"no collision-free start configuration in {tries} samples")
 
     def goals(self, q_start: np.ndarray, q_goal: np.ndarray) -> dict:
-        """Each controller's goal: the site pose at q' (4x4), or the joint angle of q'."""
-        X = self.site_pose(q_goal)
+        """Each controller's goal: the site pose at q' with the connection's symmetry about
+        its axis (a FrameGoal), or the joint angle of q'."""
+        X = FrameGoal(self.site_pose(q_goal).GetAsMatrix4(), self.task.angles)
         goals = {}
         for name, c in self.controllers.items():
             goals[name] = float(q_goal[c.joint]) if c.goal_type == "joint" else X
@@ -340,15 +342,12 @@ class WalkoutWorker:
                 time.perf_counter() - started, error or traceback.format_exc(limit=1),
             )  # fmt: skip
 
-    def _frame_goal(self, goal):
-        return goal.GetAsMatrix4() if isinstance(goal, RigidTransform) else goal
-
     def _run_kinematic(self, composition: Composition, q_start, goals) -> Progress:
         """Integrate the composed command with perfect tracking; no dynamics, no contact."""
         kin = self.kinematics
         composer = Composer(kin.q_lo, kin.q_hi, kin.v_max, self.config.settings)
         controllers = [self.controllers[n] for n in composition.priority]
-        goal_values = [self._frame_goal(goals[n]) for n in composition.priority]
+        goal_values = [goals[n] for n in composition.priority]
         q = np.array(q_start, dtype=float)
         progress = Progress()
         for _ in range(self.config.steps):
@@ -383,9 +382,8 @@ class WalkoutWorker:
         d.plant.SetFreeBodySpatialVelocity(run.plant_context, d.target_body, SpatialVelocity.Zero())
         for name in composition.priority:
             goal = goals[name]
-            d.GetInputPort(f"goal_{name}").FixValue(
-                context, [goal] if isinstance(goal, float) else goal
-            )
+            value = [goal] if isinstance(goal, float) else AbstractValue.Make(goal)
+            d.GetInputPort(f"goal_{name}").FixValue(context, value)
         composer, sub, steps = d.composer, run.composer_context, self.config.steps
         status = composer.GetOutputPort("status")
 
@@ -413,8 +411,5 @@ class WalkoutWorker:
         q_start, q_goal, _ = self.sample(rng)
         goals = self.goals(q_start, q_goal)
         frame = self.kinematics.frame_state(q_start, self.X_GF)
-        steps = [
-            self.controllers[n].step(frame, self._frame_goal(goals[n]))
-            for n in composition.priority
-        ]
+        steps = [self.controllers[n].step(frame, goals[n]) for n in composition.priority]
         return pointwise_prediction([(t.J, t.dx) for t in steps])

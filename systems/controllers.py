@@ -1,11 +1,11 @@
 """Object-centric controllers as Drake LeafSystems.
 
 `ControllerSystem` wraps one controller of Φ (`ccb.controllers`). Inputs: `arm_state`
-[q (n) rad, v (n) rad/s], `goal` (a RigidTransform X_WGoal, or a 1-vector target angle [rad]
-for joint-space controllers such as screw) and `grasp` (X_GF, the controlled frame F of the
-held part in the gripper frame G; identity when nothing is held). Outputs: `task` (the
-TaskStep), `command` (its own Δq = J⁺ dx [rad]), `jacobian`, `potential` [φ, φ̃] and
-`converged` (1.0 when met).
+[q (n) rad, v (n) rad/s]; `goal`, a `FrameGoal` (X_WGoal with its symmetry about z) or, for
+joint-space controllers such as screw, a 1-vector target angle [rad]; and `grasp`, X_GF, the
+controlled frame F of the held part in the gripper frame G (identity when nothing is held).
+Outputs: `task` (the TaskStep), `command` (its own Δq = J⁺ dx [rad]), `jacobian`,
+`potential` [φ, φ̃] and `converged` (1.0 when met).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from ccb.controllers import Controller, TaskStep
+from ccb.controllers import Controller, FrameGoal, TaskStep
 from ccb.nullspace import damped_pinv
 from ccb.systems.kinematics import ArmKinematics
 
@@ -33,7 +33,9 @@ class ControllerSystem(LeafSystem):
         if controller.goal_type == "joint":
             self._goal = self.DeclareVectorInputPort("goal", 1)
         else:
-            self._goal = self.DeclareAbstractInputPort("goal", AbstractValue.Make(RigidTransform()))
+            self._goal = self.DeclareAbstractInputPort(
+                "goal", AbstractValue.Make(FrameGoal(np.eye(4)))
+            )
         self._grasp = self.DeclareAbstractInputPort("grasp", AbstractValue.Make(RigidTransform()))
         placeholder = TaskStep(np.zeros((1, n)), np.zeros(1), 0.0, 0.0, False)
         self._task = self.DeclareAbstractOutputPort(
@@ -49,7 +51,7 @@ class ControllerSystem(LeafSystem):
     def _goal_value(self, context):
         if self.controller.goal_type == "joint":
             return float(self._goal.Eval(context)[0])
-        return self._goal.Eval(context).GetAsMatrix4()
+        return self._goal.Eval(context)
 
     def _calc_task(self, context, output: AbstractValue) -> None:
         q = self._arm_state.Eval(context)[: self._kin.num_joints]
