@@ -103,12 +103,94 @@ def _run_compose(args) -> dict:
     return r
 
 
+def _add_estimate(sub) -> None:
+    from ccb.estimators import METHODS
+
+    p = sub.add_parser("estimate", help="estimate P̂(s'|s,a) of every composition of an action")
+    p.add_argument("action", help="a connect action of the basis: insert or screw")
+    p.add_argument("--walkouts", type=_positive_int, default=500, help="per composition (500)")
+    p.add_argument("--seed", type=_non_negative_int, default=0)
+    p.add_argument("--workers", type=_positive_int, help="local processes (default: all cores)")
+    p.add_argument("--scheduler", metavar="ADDR", help="a Dask scheduler, tcp://HOST:PORT")
+    p.add_argument("--method", choices=METHODS, default="walkout")
+    p.add_argument("--fidelity", default="dynamic", help="dynamic (default) or kinematic")
+    p.add_argument("--steps", type=_positive_int, default=300, help="T: updates per walkout (300)")
+    p.add_argument("--furniture", help="default: swivel_chair for insert, table for screw")
+    p.add_argument("--out", type=Path, help="write the table here; its checkpoint goes beside it")
+    p.add_argument("--json", type=Path, help="write the summary here")
+    p.add_argument("--resume", action="store_true", help="continue the checkpoint of --out")
+    p.add_argument("--quiet", action="store_true", default=argparse.SUPPRESS, help="no bar")
+    p.set_defaults(run=_run_estimate)
+
+
+def _run_estimate(args) -> dict:
+    from ccb.diagrams.runner import estimate
+    from ccb.estimates import format_table
+
+    if args.resume and args.out is None:
+        raise CcbError("--resume needs --out: the checkpoint lives beside the table")
+    checkpoint = args.out.with_name(args.out.name + ".ckpt.jsonl") if args.out else None
+    started = time.perf_counter()
+    table = estimate(
+        None, args.action, method=args.method, fidelity=args.fidelity, n=args.walkouts,
+        seed=args.seed, steps=args.steps, workers=args.workers, scheduler=args.scheduler,
+        checkpoint=checkpoint, resume=args.resume, progress=not args.quiet,
+        furniture=args.furniture,
+    )  # fmt: skip
+    wall = time.perf_counter() - started
+    if args.out:
+        table.save(args.out)
+    total = sum(e.n for e in table.estimates)
+    print(format_table(table), end="")
+    print(f"{total} walkouts in {wall:.1f} s ({total / wall:.1f}/s)", end="")
+    print(f"; table: {args.out}" if args.out else "")
+    return {**table.summary_dict(), "wall_s": wall}
+
+
+def _add_plan(sub) -> None:
+    p = sub.add_parser("plan", help="plan the symbolic assembly of a furniture with pyperplan")
+    p.add_argument("furniture", help="swivel_chair or table")
+    p.add_argument(
+        "--goal-scene", type=Path, help="infer the goal from this assembled scene (YAML)"
+    )
+    p.add_argument("--json", type=Path, help="write the plan here")
+    p.set_defaults(run=_run_plan)
+
+
+def _run_plan(args) -> dict:
+    from ccb.models.furniture import load_furniture
+    from ccb.pddl import plan
+
+    spec = load_furniture(args.furniture)
+    if args.goal_scene is None:
+        goal = tuple((c.part, c.target) for c in spec.connections)
+    else:
+        from ccb.diagrams.scene import goal_from_scene
+
+        goal = goal_from_scene(spec, args.goal_scene)
+    found = plan(spec, goal=goal)
+    if found.actions:
+        print(found)
+    print(
+        f"{len(found.actions)} actions for {spec.name} in {found.planning_s * 1e3:.1f} ms; goal: "
+        + ", ".join(f"{part} → {target}" for part, target in goal)
+    )
+    return {
+        "furniture": spec.name,
+        "plan": [str(a) for a in found.actions],
+        "planning_s": found.planning_s,
+        "goal": [list(pair) for pair in goal],
+    }
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="ccb", description=__doc__.splitlines()[0])
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     sub = parser.add_subparsers(dest="verb", required=True, parser_class=_Parser)
     _add_station(sub)
     _add_compose(sub)
+    _add_estimate(sub)
+    _add_plan(sub)
     return parser
 
 

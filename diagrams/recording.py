@@ -15,12 +15,15 @@ def start_meshcat():
 
 
 def find_visualizer(diagram):
-    """The diagram's MeshcatVisualizer, or None."""
+    """The diagram's MeshcatVisualizer, searching nested diagrams, or None."""
     from pydrake.geometry import MeshcatVisualizer
+    from pydrake.systems.framework import Diagram
 
     for system in diagram.GetSystems():
         if isinstance(system, MeshcatVisualizer):
             return system
+        if isinstance(system, Diagram) and (found := find_visualizer(system)) is not None:
+            return found
     return None
 
 

@@ -23,6 +23,9 @@ Only their wall time ``seconds`` differs from run to run.
 A ``checkpoint`` is JSON lines (``ccb.estimators``): a header naming the run, then each
 result as its chunk finishes, written by this process. ``resume=True`` skips the walkouts it
 already holds and refuses a checkpoint of another run.
+
+Scripts that use the process pool need the usual ``if __name__ == "__main__":`` guard: each
+worker re-imports the main module, as with any non-fork start method.
 """
 
 from __future__ import annotations
@@ -61,7 +64,7 @@ from ccb.stats import Outcome
 
 from .walkout import WalkoutConfig, WalkoutWorker, connect_task
 
-CHUNK = 25  # walkouts per chunk, at most
+CHUNK = 10  # walkouts per chunk, at most: IPC costs < 2 %, a kill loses <= 10 per worker
 CONNECT_TIMEOUT = 5.0  # [s] to reach a Dask scheduler
 RUN_METHODS = ("walkout", "pointwise")
 
@@ -259,10 +262,21 @@ def _on_pool(workers: int, args, todo, start) -> Iterator[list[WalkoutResult]]:
             "a walkout worker process died; the walkouts finished so far are in the "
             "checkpoint, if any (resume to continue)."
         ) from None
-    except BaseException:  # an error, an interrupt or close(): drop the queued chunks
-        pool.shutdown(wait=False, cancel_futures=True)
+    except BaseException:  # an error, an interrupt or close(): stop the workers now
+        _terminate(pool)
         raise
     pool.shutdown()
+
+
+def _terminate(pool: ProcessPoolExecutor) -> None:
+    """Stop a pool at once. Its workers would otherwise finish the chunks already handed to
+    them (seconds of dynamic walkouts) before an interrupted run could exit."""
+    if hasattr(pool, "terminate_workers"):  # Python >= 3.14
+        pool.terminate_workers()
+        return
+    for process in list((getattr(pool, "_processes", None) or {}).values()):
+        process.terminate()
+    pool.shutdown(wait=False, cancel_futures=True)
 
 
 def _result(future) -> list[WalkoutResult]:
@@ -325,8 +339,8 @@ def _distributed():
 
 
 def estimate(
-    basis: CausalControlBasis | None = None,
-    action: str = "insert",
+    basis: CausalControlBasis | None,
+    action: str,
     *,
     method: str = "walkout",
     fidelity: str = "dynamic",
@@ -352,7 +366,8 @@ def estimate(
       (q_start, q_goal, X_WT) (default: sampled from ``seed``). A walkout is deterministic
       given its state, so the n walkouts of a composition agree and n = 1 suffices.
 
-    Furniture defaults: insert → swivel_chair, screw → table.
+    ``basis`` None is the default basis. Furniture defaults: insert → swivel_chair, screw →
+    table. Executors and checkpoints are those of `run_walkouts`.
     """
     basis = basis or default_basis()
     space = check_request(

@@ -37,6 +37,15 @@ _VISUAL_MAX_FACES = 1500  # per visual mesh, after decimation
 _URDF_PACKAGE = "package://example-robot-data/robots/baxter_description/"
 
 
+def finger_opening_for(width: float, clearance: float = 0.001) -> float:
+    """The finger joint travel [m] that leaves the fingertips `width` [m] apart, less clearance.
+
+    The fingertips are 6.5 mm apart closed and 48 mm fully open, each finger moving its
+    joint's travel (measured on this URDF in Drake).
+    """
+    return float(min(FINGER_OPEN, max(0.0, (width - clearance - 0.0065) / 2.0)))
+
+
 def arm_joint_names(side: str) -> tuple[str, ...]:
     """The seven arm joints of one side, shoulder to wrist: `right_s0` ... `right_w2`."""
     _check_side(side)
@@ -305,11 +314,11 @@ def _axis_angle(axis: np.ndarray, angle: float):
 
 
 def filter_robot_collisions(plant, scene_graph, baxter) -> None:
-    """Exclude robot-robot pairs that touch at the zero or the neutral pose (after Finalize).
+    """Filter Baxter's self-collisions that its coarse geometry gets wrong (after Finalize).
 
-    Drake already filters bodies joined by a joint. Baxter's collision cylinders also overlap
-    non-adjacent neighbours (the shoulder and the torso, say) in every pose; only those
-    always-touching pairs are filtered, so real self-collision is still detected.
+    Drake already filters bodies joined by a joint. We also filter all pairs within one arm
+    and its gripper, and the pairs that touch at the zero or the neutral pose (the shoulder
+    and the torso, say), so an arm still collides with the torso, the head and the other arm.
     """
     from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
 
@@ -333,14 +342,15 @@ def filter_robot_collisions(plant, scene_graph, baxter) -> None:
                 pairs.add((pair.id_A, pair.id_B))
     manager = scene_graph.collision_filter_manager()
     for side in SIDES:
-        # A gripper's fingers, tips and base never meet but through the mimic coupler; their
-        # boxes touch at the knuckles in every opening.
-        g = side[0]
-        names = [f"{side}_gripper_base_link"] + [
-            f"{g}_gripper_{f}_finger{t}" for f in "lr" for t in ("", "_tip")
-        ]
+        # One arm's links cannot meet each other within the joint limits, but its coarse
+        # collision cylinders do (the forearm and the upper arm from e1 ≈ 2.0 rad of its
+        # 2.618). Filter within each arm and its gripper; arm-torso and arm-arm contact stay.
+        prefixes = (f"{side}_", f"{side[0]}_gripper_")
         ids = [
-            i for n in names for i in plant.GetCollisionGeometriesForBody(plant.GetBodyByName(n))
+            g
+            for i in plant.GetBodyIndices(baxter)
+            if plant.get_body(i).name().startswith(prefixes)
+            for g in plant.GetCollisionGeometriesForBody(plant.get_body(i))
         ]
         manager.Apply(CollisionFilterDeclaration().ExcludeWithin(GeometrySet(ids)))
     for a, b in pairs:

@@ -124,13 +124,15 @@ class PartSpec:
 
     fixed: a jig part the station welds to the work table (it needs no grasp frame);
     footprint_radius: [m] horizontal circle about the part frame that placements keep apart;
-    rest_height: [m] height of the part frame above the table surface when resting upright.
+    rest_height: [m] height of the part frame above the table surface when resting upright;
+    grip_width: [m] the width the fingers pinch at the grasp frame (free parts).
     """
 
     name: str
     fixed: bool
     footprint_radius: float
     rest_height: float = 0.0
+    grip_width: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -221,6 +223,7 @@ def _as_part(raw: dict, furniture: str) -> PartSpec:
             fixed=raw["fixed"],
             footprint_radius=float(raw["footprint_radius"]),
             rest_height=float(raw.get("rest_height", 0.0)),
+            grip_width=float(raw.get("grip_width", 0.0)),
         )
     except (KeyError, TypeError, ValueError) as e:
         raise ModelError(
@@ -228,6 +231,11 @@ def _as_part(raw: dict, furniture: str) -> PartSpec:
         ) from None
     if part.footprint_radius <= 0:
         raise ModelError(f"part '{part.name}' of '{furniture}' needs a positive footprint_radius")
+    if not part.fixed and not 0.0065 <= part.grip_width <= 0.048:
+        raise ModelError(
+            f"part '{part.name}' of '{furniture}' needs a grip_width within the finger gap, "
+            "6.5 to 48 mm"
+        )
     return part
 
 

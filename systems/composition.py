@@ -61,10 +61,14 @@ class NullspaceComposition(LeafSystem):
             for name in composition.priority
         ]
         # Indices into the state vector.
-        (self._T, self._U, self._MET, self._BAD, self._PHI, self._BEST, self._STALL, self._PHI0) = (
-            2 * n + i for i in range(8)
-        )
-        self._size = 2 * n + 8 + k
+        (
+            self._T, self._U, self._MET, self._BAD, self._PHI, self._BEST, self._STALL,
+            self._PHI0, self._STEP,
+        ) = (2 * n + i for i in range(9))  # fmt: skip
+        self._size = 2 * n + 9 + k
+        # Optional: a supervisor's step id. A new id restarts the composition from the measured
+        # state; a negative id holds it idle (no command computed). Unconnected: always on.
+        self._step = self.DeclareVectorInputPort("step", 1)
         self.DeclareDiscreteState(self._size)
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
@@ -78,18 +82,28 @@ class NullspaceComposition(LeafSystem):
             "status", 4 + k, self._calc_status, prerequisites_of_calc={self.xd_ticket()}
         )
 
-    def _initialize(self, context, state) -> EventStatus:
+    def _fresh(self, context, step: float = -1.0) -> np.ndarray:
         x = np.zeros(self._size)
         q = self._arm_state.Eval(context)[: self._n]
         x[: self._n] = x[self._n : 2 * self._n] = q
         x[self._T] = context.get_time()
         x[self._PHI] = x[self._BEST] = x[self._PHI0] = math.inf
-        state.get_mutable_vector().SetFromVector(x)
+        x[self._STEP] = step
+        return x
+
+    def _initialize(self, context, state) -> EventStatus:
+        state.get_mutable_vector().SetFromVector(self._fresh(context))
         return EventStatus.Succeeded()
 
     def _update(self, context, state) -> EventStatus:
         n, k = self._n, self._k
         x = context.get_discrete_state_vector().CopyToVector()
+        if self._step.HasValue(context):
+            step = float(self._step.Eval(context)[0])
+            if step < 0:
+                return EventStatus.DidNothing()
+            if step != x[self._STEP]:
+                x = self._fresh(context, step)
         steps = [port.Eval(context) for port in self._tasks]
         progress = self._progress_of(x)
         q_to = x[n : 2 * n].copy()

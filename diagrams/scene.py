@@ -1,0 +1,114 @@
+"""Connection-site poses of furniture parts, from the SDFormat frames through Drake.
+
+A goal scene places parts (``ccb.pddl.load_goal_scene``); the sites ride rigidly on their
+parts, so their world poses are X_WS = X_WP X_PS. The offsets X_PS are read once per furniture
+from a small plant of its parts and cached.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+import yaml
+from pydrake.multibody.plant import MultibodyPlant
+
+from ccb.errors import ModelError, PlanningError
+from ccb.models.furniture import FurnitureSpec, add_furniture, decode_site_name, make_parser
+from ccb.pddl import infer_goal, load_goal_scene
+
+
+def site_offsets(spec: FurnitureSpec) -> dict[str, dict[str, np.ndarray]]:
+    """part -> site frame name -> X_PS (4x4, read-only): each connection site in its part."""
+    return _site_offsets(spec)
+
+
+@functools.cache
+def _site_offsets(spec: FurnitureSpec) -> dict[str, dict[str, np.ndarray]]:
+    plant = MultibodyPlant(time_step=0.0)
+    instances = add_furniture(plant, make_parser(plant), spec)
+    plant.Finalize()
+    context = plant.CreateDefaultContext()
+    offsets = {}
+    for part, instance in instances.items():
+        bodies = plant.GetBodyIndices(instance)
+        if len(bodies) != 1:
+            raise ModelError(f"part '{part}' of '{spec.name}' must be one link, not {len(bodies)}")
+        body_frame = plant.get_body(bodies[0]).body_frame()
+        offsets[part] = {}
+        for index in plant.GetFrameIndices(instance):
+            frame = plant.get_frame(index)
+            if "conn_site" in frame.name():
+                decode_site_name(frame.name())  # ModelError if malformed
+                X_PS = frame.CalcPose(context, body_frame).GetAsMatrix4()
+                X_PS.setflags(write=False)
+                offsets[part][frame.name()] = X_PS
+    return offsets
+
+
+def site_poses(
+    spec: FurnitureSpec, part_poses: Mapping[str, np.ndarray]
+) -> dict[tuple[str, str], np.ndarray]:
+    """(part, site frame name) -> X_WS (4x4) of every connection site of the posed parts.
+
+    part_poses: part -> X_WP, its world pose (4x4 or RigidTransform). Raises ModelError for a
+    part the furniture lacks or a pose that is not 4x4.
+    """
+    offsets = site_offsets(spec)
+    out = {}
+    for part, X_WP in part_poses.items():
+        spec.part(part)  # ModelError naming the parts if unknown
+        if hasattr(X_WP, "GetAsMatrix4"):
+            X_WP = X_WP.GetAsMatrix4()
+        X_WP = np.asarray(X_WP, dtype=float)
+        if X_WP.shape != (4, 4):
+            raise ModelError(f"the pose of part '{part}' must be 4x4, not shape {X_WP.shape}")
+        for site, X_PS in offsets[part].items():
+            out[part, site] = X_WP @ X_PS
+    return out
+
+
+def goal_from_scene(spec: FurnitureSpec, path: str | Path) -> tuple[tuple[str, str], ...]:
+    """The (part, target) connections that hold in the assembled example scene at ``path``.
+
+    The scene's parts must belong to ``spec`` and its ``furniture`` name must be ``spec.name``;
+    a part the scene leaves out is connected to nothing. Raises PlanningError otherwise, or
+    when no connection holds.
+    """
+    where = f"The goal scene {str(path)!r}"
+    furniture = _furniture_name(path, where)
+    poses = load_goal_scene(path)  # PlanningError if unreadable or malformed
+    if furniture != spec.name:
+        raise PlanningError(f"{where} shows the furniture {furniture!r}, not {spec.name!r}.")
+    names = [p.name for p in spec.parts]
+    for part in poses:
+        if part not in names:
+            raise PlanningError(
+                f"{where} places {part!r}, which is not a part of {spec.name} "
+                f"(its parts are: {', '.join(names)})."
+            )
+    shown = dataclasses.replace(
+        spec,
+        connections=tuple(c for c in spec.connections if c.part in poses and c.target in poses),
+    )
+    goal = infer_goal(shown, site_poses(spec, poses))
+    if not goal:
+        raise PlanningError(f"{where} shows no connection: no two part sites coincide.")
+    return goal
+
+
+def _furniture_name(path: str | Path, where: str):
+    """The scene's ``furniture``; a YAML syntax error as one line (PyYAML's spans several)."""
+    try:
+        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    except OSError:
+        return None  # load_goal_scene reports it
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or "a syntax error"
+        raise PlanningError(f"{where} is not valid YAML: {problem}{at}.") from exc
+    return data.get("furniture") if isinstance(data, dict) else None
