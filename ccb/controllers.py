@@ -60,7 +60,8 @@ class Controller:
     max_step: float = 0.02
 
     kind: ClassVar[str] = ""
-    goal_type: ClassVar[str] = "pose"  # "pose" (a FrameGoal or 4x4) or "joint" (an angle)
+    goal_type: ClassVar[str] = "pose"  # "pose" (a FrameGoal or 4x4) or "joint" (angles)
+    goal_size: ClassVar[int] = 1  # entries of a joint goal
 
     def __post_init__(self):
         for name in ("tolerance", "gain", "max_step"):
@@ -94,6 +95,22 @@ class FrameGoal:
     def p(self) -> np.ndarray:
         return self.X_WG[:3, 3]
 
+    def nearest(self, R_WF: np.ndarray) -> np.ndarray:
+        """The one goal pose (4x4) this goal allows that is nearest to orientation R_WF."""
+        if self.angles is None:
+            return self.X_WG
+        R_GF = self.X_WG[:3, :3].T @ R_WF
+        yaw = math.atan2(R_GF[1, 0], R_GF[0, 0])
+        if self.angles:
+            yaw = min(
+                (math.radians(a) for a in self.angles),
+                key=lambda a: abs(math.remainder(yaw - a, 2 * math.pi)),
+            )
+        c, s = math.cos(yaw), math.sin(yaw)
+        X = self.X_WG.copy()
+        X[:3, :3] = X[:3, :3] @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return X
+
     def rotation_task(self, R_WF: np.ndarray, J_w: np.ndarray):
         """(error ω [rad], its Jacobian rows) for aligning F with this goal."""
         R_WG = self.X_WG[:3, :3]
@@ -108,16 +125,7 @@ class FrameGoal:
                 w = angle / s * axis
             P = R_WG[:, :2].T  # only the two rotations that tilt z matter
             return P @ w, P @ J_w
-        if self.angles:
-            R_GF = R_WG.T @ R_WF
-            yaw = math.atan2(R_GF[1, 0], R_GF[0, 0])
-            best = min(
-                (math.radians(a) for a in self.angles),
-                key=lambda a: abs(math.remainder(yaw - a, 2 * math.pi)),
-            )
-            c, s = math.cos(best), math.sin(best)
-            R_WG = R_WG @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        return rotation_error(R_WF, R_WG), J_w
+        return rotation_error(R_WF, self.nearest(R_WF)[:3, :3]), J_w
 
 
 def _capped(v: np.ndarray, cap: float) -> np.ndarray:
@@ -227,6 +235,31 @@ class ScrewController(Controller):
         raise ControllerError(f"a screw by {self.theta:.3f} rad does not fit the wrist's limits")
 
 
+@dataclass(frozen=True)
+class JointController(Controller):
+    """φ_q = ½‖q − q_goal‖²: drives every arm joint to a configuration [rad].
+
+    Not one of the paper's Φ: the supervisor's moves use it to reach an IK solution of the
+    move's pose, a straight line in joint space that avoids the pose controller's local
+    minima on the way to a grasp.
+    """
+
+    tolerance: float = 0.002  # [rad] on the largest joint error (~2 mm at the gripper)
+    max_step: float = 0.1  # [rad] per update, on the largest joint
+    kind: ClassVar[str] = "joint"
+    goal_type: ClassVar[str] = "joint"
+    goal_size: ClassVar[int] = 7
+
+    def step(self, frame: FrameState, goal) -> TaskStep:
+        e = np.asarray(goal, dtype=float) - frame.q
+        worst = float(np.abs(e).max())
+        dx = self.gain * e
+        if self.gain * worst > self.max_step:
+            dx *= self.max_step / (self.gain * worst)
+        n = (worst / self.tolerance) ** 2
+        return TaskStep(np.eye(len(e)), dx, 0.5 * float(e @ e), n, worst <= self.tolerance)
+
+
 CONTROLLER_KINDS: dict[str, type[Controller]] = {}
 
 
@@ -238,7 +271,13 @@ def register_controller(cls: type[Controller]) -> type[Controller]:
     return cls
 
 
-for _cls in (PoseController, PositionController, RotationController, ScrewController):
+for _cls in (
+    PoseController,
+    PositionController,
+    RotationController,
+    ScrewController,
+    JointController,
+):
     register_controller(_cls)
 
 

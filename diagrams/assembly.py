@@ -26,7 +26,6 @@ from pydrake.systems.primitives import ConstantVectorSource, PortSwitch
 from ccb.basis import default_basis
 from ccb.composer import ComposerSettings
 from ccb.composition import Composition
-from ccb.controllers import controllers_from_basis
 from ccb.diagrams.scenario import Scenario
 from ccb.diagrams.station import build_station
 from ccb.errors import EstimatesError
@@ -35,9 +34,7 @@ from ccb.pddl import plan as pddl_plan
 from ccb.systems.composition import NullspaceComposition
 from ccb.systems.controllers import ControllerSystem
 from ccb.systems.kinematics import ArmKinematics
-from ccb.systems.supervisor import Supervisor, SupervisorSettings
-
-MOVE = Composition(("pose",))
+from ccb.systems.supervisor import JOINT, POSE, Supervisor, SupervisorSettings, move_controllers
 
 
 class AssemblyDiagram(Diagram):
@@ -70,7 +67,7 @@ def build_assembly_diagram(
     builder = DiagramBuilder()
     station = builder.AddSystem(build_station(scenario, meshcat))
     kinematics = ArmKinematics("right")
-    used = [MOVE]
+    used = [JOINT, POSE]
     attempts = settings.max_connect_attempts if settings.retry == "next" else 1
     for options in ranked.values():
         for composition, _ in options[:attempts]:
@@ -101,7 +98,7 @@ def build_assembly_diagram(
         composer.set_name(f"composition_{i}[{composition.label}]")
         builder.Connect(arm_state, composer.GetInputPort("arm_state"))
         builder.Connect(supervisor.GetOutputPort(f"step_{i}"), composer.GetInputPort("step"))
-        controllers = controllers_from_basis(basis, composition.priority)
+        controllers = move_controllers(basis, composition.priority)
         for name in composition.priority:
             system = builder.AddSystem(
                 ControllerSystem(f"{name}_{i}", controllers[name], kinematics)

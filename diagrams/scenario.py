@@ -23,7 +23,7 @@ class Placement:
     # Bounds of each free part's grasp point [m] and yaw [rad], and the disc [m] in which the
     # right gripper reaches it top-down (measured by IK at 0.9-1.07 m above the floor).
     x: list[float] = dc.field(default_factory=lambda: [0.45, 0.75])
-    y: list[float] = dc.field(default_factory=lambda: [-0.75, 0.25])
+    y: list[float] = dc.field(default_factory=lambda: [-0.75, -0.10])
     reach_center: list[float] = dc.field(default_factory=lambda: [0.0, -0.3])
     reach_radius: float = 0.80
     yaw: list[float] = dc.field(default_factory=lambda: [-math.pi, math.pi])

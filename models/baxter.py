@@ -317,8 +317,9 @@ def filter_robot_collisions(plant, scene_graph, baxter) -> None:
     """Filter Baxter's self-collisions that its coarse geometry gets wrong (after Finalize).
 
     Drake already filters bodies joined by a joint. We also filter all pairs within one arm
-    and its gripper, and the pairs that touch at the zero or the neutral pose (the shoulder
-    and the torso, say), so an arm still collides with the torso, the head and the other arm.
+    and its gripper, each arm against the torso, pedestal and head geometry, and the
+    pairs that touch at the zero or the neutral pose, so an arm still collides with the head,
+    the other arm and everything that is not the robot.
     """
     from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
 
@@ -353,5 +354,22 @@ def filter_robot_collisions(plant, scene_graph, baxter) -> None:
             for g in plant.GetCollisionGeometriesForBody(plant.get_body(i))
         ]
         manager.Apply(CollisionFilterDeclaration().ExcludeWithin(GeometrySet(ids)))
+        # Drake collides with a mesh's convex hull, and the hulls of the torso and the
+        # pedestal fill the space in front of the chest where the arms really pass; the
+        # head's collision cylinders (MoveIt's) reach well beyond the head.
+        body = [
+            g
+            for name in (
+                "torso",
+                "pedestal",
+                "head",
+                "collision_head_link_1",
+                "collision_head_link_2",
+            )
+            for g in plant.GetCollisionGeometriesForBody(plant.GetBodyByName(name, baxter))
+        ]
+        manager.Apply(
+            CollisionFilterDeclaration().ExcludeBetween(GeometrySet(ids), GeometrySet(body))
+        )
     for a, b in pairs:
         manager.Apply(CollisionFilterDeclaration().ExcludeBetween(GeometrySet(a), GeometrySet(b)))

@@ -31,7 +31,7 @@ class ControllerSystem(LeafSystem):
         n = kinematics.num_joints
         self._arm_state = self.DeclareVectorInputPort("arm_state", 2 * n)
         if controller.goal_type == "joint":
-            self._goal = self.DeclareVectorInputPort("goal", 1)
+            self._goal = self.DeclareVectorInputPort("goal", controller.goal_size)
         else:
             self._goal = self.DeclareAbstractInputPort(
                 "goal", AbstractValue.Make(FrameGoal(np.eye(4)))
@@ -50,7 +50,8 @@ class ControllerSystem(LeafSystem):
 
     def _goal_value(self, context):
         if self.controller.goal_type == "joint":
-            return float(self._goal.Eval(context)[0])
+            goal = self._goal.Eval(context)
+            return float(goal[0]) if self.controller.goal_size == 1 else goal
         return self._goal.Eval(context)
 
     def _calc_task(self, context, output: AbstractValue) -> None:

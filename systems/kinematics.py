@@ -93,3 +93,44 @@ class ArmKinematics:
         )
         self._memo[key] = (X_GF, state)
         return state
+
+    def solve_ik(self, X_WG: RigidTransform, q_seed: np.ndarray, tol=(1e-3, 0.01), tries=6):
+        """Arm angles [rad] that put the gripper frame at X_WG, near q_seed; None if none.
+
+        Drake's InverseKinematics on the control plant, with the other joints held, a
+        position tolerance `tol[0]` [m], an orientation tolerance `tol[1]` [rad] and a cost
+        on the distance from q_seed, so the arm keeps its posture. The solver is local: it
+        starts from q_seed, then from the neutral pose, then from seeded perturbations.
+        """
+        from ccb.models.baxter import NEUTRAL_ARM_Q
+
+        rng = np.random.default_rng(0)
+        starts = [np.asarray(q_seed, float), np.array(NEUTRAL_ARM_Q)]
+        starts += [np.array(NEUTRAL_ARM_Q) + rng.uniform(-0.6, 0.6, 7) for _ in range(tries - 2)]
+        for start in starts:
+            q = self._solve_ik_from(X_WG, start, start, tol)
+            if q is not None:
+                return q
+        return None
+
+    def _solve_ik_from(self, X_WG, q_seed, start, tol):
+        from pydrake.multibody.inverse_kinematics import InverseKinematics
+        from pydrake.solvers import Solve
+
+        ik = InverseKinematics(self.plant)
+        p = X_WG.translation()
+        ik.AddPositionConstraint(self._gripper, [0, 0, 0], self._world, p - tol[0], p + tol[0])
+        ik.AddOrientationConstraint(
+            self._gripper, RigidTransform().rotation(), self._world, X_WG.rotation(), tol[1]
+        )
+        q_vars = ik.q()
+        q0 = self._q.copy()
+        q0[self._q_index] = start
+        others = np.setdiff1d(np.arange(len(q0)), self._q_index)
+        prog = ik.prog()
+        prog.AddBoundingBoxConstraint(q0[others], q0[others], q_vars[others])
+        prog.AddQuadraticErrorCost(np.eye(len(self._q_index)), q_seed, q_vars[self._q_index])
+        result = Solve(prog, q0)
+        if not result.is_success():
+            return None
+        return result.GetSolution(q_vars)[self._q_index]

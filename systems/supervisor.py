@@ -37,8 +37,18 @@ from pydrake.systems.framework import BasicVector, EventStatus, InputPortIndex, 
 
 from ccb.composition import Composition
 from ccb.connection import CCB, check_connection
-from ccb.controllers import FrameGoal, controllers_from_basis
+from ccb.controllers import FrameGoal, JointController, controllers_from_basis
 from ccb.models.baxter import FINGER_OPEN, arm_joint_names, finger_opening_for
+
+JOINT = Composition(("joint",))  # moves: to an IK solution, in joint space
+POSE = Composition(("pose",))  # moves without an IK solution
+
+
+def move_controllers(basis, names) -> dict:
+    """The basis's controllers `names`, plus the supervisor's own `joint` controller."""
+    out = {"joint": JointController()} if "joint" in names else {}
+    out.update(controllers_from_basis(basis, [n for n in names if n != "joint"]))
+    return out
 
 
 @dataclass(frozen=True)
@@ -49,7 +59,7 @@ class SupervisorSettings:
     move_timeout: float = 8.0
     compose_updates: int = 300  # T of the compose step
     gripper_time: float = 0.4  # [s] for the fingers to open or close
-    pre_grasp: float = 0.10  # [m] back-off along the gripper's approach axis
+    pre_grasp: float = 0.06  # [m] back-off along the gripper's approach axis
     lift: float = 0.15  # [m] post-grasp lift, world up
     ready: float = 0.06  # [m] the held part's site above its target site
     retreat: float = 0.10  # [m] after releasing a connected part
@@ -132,9 +142,13 @@ class Supervisor(LeafSystem):
         st = {self.abstract_state_ticket(self._state)}
         for composition, i in slots.items():
             for name in composition.priority:
-                if self._controller(name).goal_type == "joint":
+                controller = self._controller(name)
+                if controller.goal_type == "joint":
                     self.DeclareVectorOutputPort(
-                        f"goal_{i}_{name}", 1, self._joint_goal(name), prerequisites_of_calc=st
+                        f"goal_{i}_{name}",
+                        controller.goal_size,
+                        self._joint_goal(name, controller.goal_size),
+                        prerequisites_of_calc=st,
                     )
                 else:
                     self.DeclareAbstractOutputPort(
@@ -187,10 +201,10 @@ class Supervisor(LeafSystem):
 
         return calc
 
-    def _joint_goal(self, name):
+    def _joint_goal(self, name, size):
         def calc(context, out: BasicVector):
             goal = self._get(context).goals.get(name)
-            out.SetFromVector([goal if isinstance(goal, float) else 0.0])
+            out.SetFromVector(np.zeros(size) if goal is None else np.atleast_1d(goal))
 
         return calc
 
@@ -284,7 +298,7 @@ class Supervisor(LeafSystem):
             if s.step + 1 < len(steps):
                 self._start_step(context, s, action, s.step + 1, q)
             elif action.name != "pick-up" and not s.retreating:
-                self._start_retreat(context, s)
+                self._start_retreat(context, s, q)
             else:
                 s.action, s.step, s.retreating = s.action + 1, -1, False
 
@@ -303,15 +317,16 @@ class Supervisor(LeafSystem):
         elif step.kind == "gripper_close":
             s.gripper = finger_opening_for(self._spec.part(obj).grip_width)
         elif step.kind == "move":
-            self._start_move(s, action, step.target)
+            self._start_move(context, s, action, step.target, q)
         elif step.kind == "compose":
             self._start_compose(s, action, q)
         elif step.kind != "connect":
             raise ValueError(f"the supervisor cannot run a {step.kind!r} step")
 
-    def _start_move(self, s, action, target: str) -> None:
+    def _start_move(self, context, s, action, target: str, q) -> None:
+        """Move a frame to the step's pose: by IK and the joint controller, else by `pose`."""
         obj = action.args[0]
-        s.slot, s.X_GF = 0, RigidTransform()
+        X_GF = RigidTransform()
         if target in ("pre_grasp", "grasp"):
             X = self._frame(obj, "grasp")
             if target == "pre_grasp":  # backed off along the gripper's z (its approach)
@@ -323,21 +338,36 @@ class Supervisor(LeafSystem):
             goal = FrameGoal(X_up.GetAsMatrix4())
         elif target == "ready":
             c = self._connection(action)
-            s.X_GF = self._site_in_gripper(c.part, c.part_site)
+            X_GF = self._site_in_gripper(c.part, c.part_site)
             X_WT = self._frame(c.target, c.target_site)
             X = X_WT.multiply(RigidTransform([0.0, 0.0, self.settings.ready]))
             goal = FrameGoal(X.GetAsMatrix4(), c.angles)
         else:
             raise ValueError(f"unknown move target {target!r}")
-        s.goals = {"pose": goal}
+        self._move_to(context, s, goal, X_GF, q, straight=target in ("grasp", "post_grasp"))
 
-    def _start_retreat(self, context, s) -> None:
+    def _move_to(self, context, s, goal: FrameGoal, X_GF: RigidTransform, q, straight=False):
+        """Long moves go by IK and the joint controller; short `straight` ones (the grasp
+        approach and the lifts, a few centimetres past the part) by the pose controller,
+        whose path is a straight line in space, where the fingers clear the part by mm."""
+        if straight:
+            s.slot, s.X_GF, s.goals = self._slots[POSE], X_GF, {"pose": goal}
+            return
+        R_WF = self._gripper().multiply(X_GF).rotation().matrix()
+        X_WF = RigidTransform(goal.nearest(R_WF))
+        q_goal = self._kin.solve_ik(X_WF.multiply(X_GF.inverse()), q)
+        if q_goal is not None and JOINT in self._slots:
+            s.slot, s.X_GF, s.goals = self._slots[JOINT], RigidTransform(), {"joint": q_goal}
+        else:
+            self._log(context, s, "no IK solution: moving by the pose controller")
+            s.slot, s.X_GF, s.goals = self._slots[POSE], X_GF, {"pose": goal}
+
+    def _start_retreat(self, context, s, q) -> None:
         s.step_started, s.step_id, s.retreating = context.get_time(), s.step_id + 1, True
         self._log(context, s, "retreat")
-        s.slot, s.X_GF = 0, RigidTransform()
         X = self._gripper()
         X_up = RigidTransform(X.rotation(), X.translation() + [0.0, 0.0, self.settings.retreat])
-        s.goals = {"pose": FrameGoal(X_up.GetAsMatrix4())}
+        self._move_to(context, s, FrameGoal(X_up.GetAsMatrix4()), RigidTransform(), q, True)
 
     def _composition_for(self, s, action) -> tuple[Composition, float | None]:
         ranked = self._ranked[action.name]
@@ -368,7 +398,7 @@ class Supervisor(LeafSystem):
 
     def _controller(self, name):
         if name not in self._controllers:
-            self._controllers.update(controllers_from_basis(self._basis, [name]))
+            self._controllers.update(move_controllers(self._basis, [name]))
         return self._controllers[name]
 
     def _step_finished(self, context, s, action, step, elapsed, q) -> tuple[bool, bool]:
