@@ -510,3 +510,31 @@ def _major_minor(version: str) -> tuple[int, int]:
     if m is None:
         raise EstimatesError(f"version {version!r} is not of the form major.minor.patch.")
     return int(m[1]), int(m[2])
+
+
+def default_estimates_path(action: str) -> Path:
+    """The shipped estimates of `action` (package data), which may not exist."""
+    from importlib.resources import files
+
+    return Path(str(files("ccb") / "data" / f"estimates_{action}.json"))
+
+
+def load_estimates(
+    basis: CausalControlBasis, actions: Iterable[str], paths: Iterable[str | os.PathLike] = ()
+) -> dict[str, EstimateTable]:
+    """Estimate tables for `actions`: from `paths` (one table per file, any action), else the
+    shipped defaults. Each is checked against `basis`; a missing one is an EstimatesError."""
+    tables: dict[str, EstimateTable] = {}
+    for path in paths:
+        table = EstimateTable.load(path, basis=basis)
+        tables[table.action] = table
+    for action in actions:
+        if action not in tables:
+            path = default_estimates_path(action)
+            if not path.exists():
+                raise EstimatesError(
+                    f"no estimates for action '{action}': give --estimates FILE "
+                    f"(made by `ccb estimate {action}`)."
+                )
+            tables[action] = EstimateTable.load(path, basis=basis, action=action)
+    return tables

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,8 +28,8 @@ from ccb.composer import ComposerSettings
 from ccb.composition import Composition
 from ccb.diagrams.scenario import Scenario
 from ccb.diagrams.station import build_station
-from ccb.errors import EstimatesError
-from ccb.models.baxter import NEUTRAL_ARM_Q
+from ccb.errors import EstimatesError, ExecutionError
+from ccb.models.baxter import NEUTRAL_ARM_Q, arm_joint_names
 from ccb.pddl import plan as pddl_plan
 from ccb.systems.composition import NullspaceComposition
 from ccb.systems.controllers import ControllerSystem
@@ -145,6 +145,34 @@ def rank_compositions(basis, plan, estimates=None) -> tuple[dict, float]:
     return ranked, time.perf_counter() - started
 
 
+@dataclass(frozen=True)
+class Fault:
+    """A fault injected when the supervisor's log first shows an event containing `when`.
+
+    kind: "bump" turns the arm's joints by `magnitude` [rad] at once (the held part moves
+    with it: a part displaced before connection); "drop" releases the grasp weld (a part
+    dropped in transport).
+    """
+
+    when: str
+    kind: str
+    magnitude: float = 0.05  # [rad]
+
+    def apply(self, diagram, context) -> None:
+        station, plant = diagram.station, diagram.station.plant
+        plant_context = plant.GetMyMutableContextFromRoot(context)
+        if self.kind == "bump":
+            for name in arm_joint_names("right"):
+                joint = plant.GetJointByName(name)
+                joint.set_angle(plant_context, joint.get_angle(plant_context) + self.magnitude)
+        elif self.kind == "drop":
+            for name in station.welds.active(context):
+                if name.startswith("grasp/"):
+                    station.welds.set(context, name, False)
+        else:
+            raise ExecutionError(f"unknown fault kind {self.kind!r}; use bump or drop")
+
+
 def run_trial(
     scenario: Scenario,
     estimates: dict,
@@ -152,8 +180,11 @@ def run_trial(
     settings: SupervisorSettings | None = None,
     record=None,
     max_sim_s: float = 400.0,
+    faults=(),
 ) -> dict:
-    """Plan, select and execute one assembly; returns the trial's row for Tables III-IV."""
+    """Plan, select and execute one assembly; returns the trial's row for Tables III-IV.
+
+    `faults` are injected as the supervisor's log reaches them (see `Fault`)."""
     from ccb.diagrams.recording import find_visualizer, start_meshcat, write_recording
     from ccb.models.furniture import load_furniture
 
@@ -174,9 +205,14 @@ def run_trial(
     sup_context = supervisor.GetMyContextFromRoot(context)
     requested_port = supervisor.GetOutputPort("welds")
     active: frozenset = frozenset()
+    pending = list(faults)
     started = time.perf_counter()
     while not supervisor.state(context).done and context.get_time() < max_sim_s:
         simulator.AdvanceTo(context.get_time() + period)
+        for fault in list(pending):
+            if any(fault.when in text for _, text in supervisor.state(context).events):
+                fault.apply(diagram, simulator.get_mutable_context())
+                pending.remove(fault)
         requested = requested_port.Eval(sup_context)
         if requested != active:
             for name in requested - active:

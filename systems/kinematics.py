@@ -16,6 +16,8 @@ from ccb.controllers import FrameState
 from ccb.errors import ControllerError
 from ccb.models.baxter import baxter_control_plant, gripper_frame_name
 
+IK_LIMIT_MARGIN = 0.15  # [rad] an IK solution keeps from every joint limit
+
 
 class ArmKinematics:
     """Forward kinematics of one arm, s0..w2, on a private plant context.
@@ -105,12 +107,16 @@ class ArmKinematics:
         from ccb.models.baxter import NEUTRAL_ARM_Q
 
         rng = np.random.default_rng(0)
-        starts = [np.asarray(q_seed, float), np.array(NEUTRAL_ARM_Q)]
+        inside = np.clip(q_seed, self.q_lo + IK_LIMIT_MARGIN, self.q_hi - IK_LIMIT_MARGIN)
+        starts = [inside, np.array(NEUTRAL_ARM_Q)]
         starts += [np.array(NEUTRAL_ARM_Q) + rng.uniform(-0.6, 0.6, 7) for _ in range(tries - 2)]
-        for start in starts:
-            q = self._solve_ik_from(X_WG, start, start, tol)
-            if q is not None:
-                return q
+        # First stay on the current branch (cost towards q_seed from each start); only then
+        # accept another (cost towards the start), which may swing the arm far.
+        for cost_to in (inside, None):
+            for start in starts:
+                q = self._solve_ik_from(X_WG, start if cost_to is None else cost_to, start, tol)
+                if q is not None:
+                    return q
         return None
 
     def _solve_ik_from(self, X_WG, q_seed, start, tol):
@@ -129,6 +135,10 @@ class ArmKinematics:
         others = np.setdiff1d(np.arange(len(q0)), self._q_index)
         prog = ik.prog()
         prog.AddBoundingBoxConstraint(q0[others], q0[others], q_vars[others])
+        # Leave room at every limit, so the moves that follow (the grasp approach, a
+        # composition) do not start pinned against one.
+        lo, hi = self.q_lo + IK_LIMIT_MARGIN, self.q_hi - IK_LIMIT_MARGIN
+        prog.AddBoundingBoxConstraint(lo, hi, q_vars[self._q_index])
         prog.AddQuadraticErrorCost(np.eye(len(self._q_index)), q_seed, q_vars[self._q_index])
         result = Solve(prog, q0)
         if not result.is_success():

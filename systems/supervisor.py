@@ -62,6 +62,7 @@ class SupervisorSettings:
     pre_grasp: float = 0.06  # [m] back-off along the gripper's approach axis
     lift: float = 0.15  # [m] post-grasp lift, world up
     ready: float = 0.06  # [m] the held part's site above its target site
+    transit: float = 0.10  # [m] moves arrive from this much higher
     retreat: float = 0.10  # [m] after releasing a connected part
     grasp_tolerance: float = 0.01  # [m] gripper frame to grasp frame, to close on the part
     max_connect_attempts: int = 3
@@ -99,6 +100,8 @@ class SupervisorState:
     pickups: dict = field(default_factory=dict)  # part -> pick-ups so far
     connects: list = field(default_factory=list)  # ConnectRecords
     retreating: bool = False  # the back-off after a connect action
+    grasp_q: object = None  # [rad] the IK solution of the coming grasp, planned at pre-grasp
+    waypoints: list = field(default_factory=list)  # [rad] joint goals left in this move
     done: bool = False
     success: bool = False
     failure: str = ""
@@ -225,7 +228,7 @@ class Supervisor(LeafSystem):
     def _update(self, context, state) -> EventStatus:
         s = copy.copy(self._get(context))
         s.goals, s.pickups = dict(s.goals), dict(s.pickups)
-        s.connects, s.events = list(s.connects), list(s.events)
+        s.connects, s.events, s.waypoints = list(s.connects), list(s.events), list(s.waypoints)
         if not s.done:
             self._advance(context, s)
         state.get_mutable_abstract_state(0).set_value(s)
@@ -327,9 +330,18 @@ class Supervisor(LeafSystem):
         """Move a frame to the step's pose: by IK and the joint controller, else by `pose`."""
         obj = action.args[0]
         X_GF = RigidTransform()
+        if target == "grasp" and s.grasp_q is not None:
+            s.slot, s.X_GF, s.goals = self._slots[JOINT], RigidTransform(), {"joint": s.grasp_q}
+            s.grasp_q, s.waypoints = None, []
+            return
         if target in ("pre_grasp", "grasp"):
             X = self._frame(obj, "grasp")
-            if target == "pre_grasp":  # backed off along the gripper's z (its approach)
+            if target == "pre_grasp":
+                # Solve the grasp first, then the pre-grasp (backed off along the gripper's z,
+                # its approach) next to it: both on one IK branch, so the approach is short.
+                s.grasp_q = self._kin.solve_ik(X, q)
+                if s.grasp_q is not None:
+                    q = s.grasp_q
                 X = X.multiply(RigidTransform([0.0, 0.0, -self.settings.pre_grasp]))
             goal = FrameGoal(X.GetAsMatrix4())
         elif target == "post_grasp":
@@ -344,20 +356,27 @@ class Supervisor(LeafSystem):
             goal = FrameGoal(X.GetAsMatrix4(), c.angles)
         else:
             raise ValueError(f"unknown move target {target!r}")
-        self._move_to(context, s, goal, X_GF, q, straight=target in ("grasp", "post_grasp"))
+        self._move_to(context, s, goal, X_GF, q, straight=target == "post_grasp")
 
     def _move_to(self, context, s, goal: FrameGoal, X_GF: RigidTransform, q, straight=False):
-        """Long moves go by IK and the joint controller; short `straight` ones (the grasp
-        approach and the lifts, a few centimetres past the part) by the pose controller,
-        whose path is a straight line in space, where the fingers clear the part by mm."""
+        """Moves go by IK and the joint controller (the pose controller from a pre-grasp
+        often ends pinned at the elbow's limit); `straight` ones (the lifts off a part) by
+        the pose controller, whose path is a straight line in space."""
+        s.waypoints = []
         if straight:
             s.slot, s.X_GF, s.goals = self._slots[POSE], X_GF, {"pose": goal}
             return
         R_WF = self._gripper().multiply(X_GF).rotation().matrix()
-        X_WF = RigidTransform(goal.nearest(R_WF))
-        q_goal = self._kin.solve_ik(X_WF.multiply(X_GF.inverse()), q)
+        X_WG = RigidTransform(goal.nearest(R_WF)).multiply(X_GF.inverse())
+        # Arrive from above: first to the pose `transit` higher, then down to it, both on one
+        # IK branch, so the fingers and the held part do not sweep the table's parts.
+        above = RigidTransform(X_WG.rotation(), X_WG.translation() + [0, 0, self.settings.transit])
+        q_above = self._kin.solve_ik(above, q)
+        q_goal = self._kin.solve_ik(X_WG, q if q_above is None else q_above)
         if q_goal is not None and JOINT in self._slots:
-            s.slot, s.X_GF, s.goals = self._slots[JOINT], RigidTransform(), {"joint": q_goal}
+            s.slot, s.X_GF = self._slots[JOINT], RigidTransform()
+            s.goals = {"joint": q_goal if q_above is None else q_above}
+            s.waypoints = [] if q_above is None else [q_goal]
         else:
             self._log(context, s, "no IK solution: moving by the pose controller")
             s.slot, s.X_GF, s.goals = self._slots[POSE], X_GF, {"pose": goal}
@@ -420,6 +439,10 @@ class Supervisor(LeafSystem):
             return True, False
         status = self._status_of(context, s.slot)
         if step.kind == "move":
+            if status[1] and s.waypoints:  # on to the next waypoint: restart the composition
+                s.goals, s.waypoints = {"joint": s.waypoints[0]}, s.waypoints[1:]
+                s.step_id += 1
+                return False, False
             if status[1]:
                 return True, False
             if status[2] or elapsed > cfg.move_timeout:

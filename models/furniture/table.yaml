@@ -8,10 +8,10 @@ name: table
 sdf: package://ccb/furniture/table.sdf
 parts:
   - {name: top, fixed: true, footprint_radius: 0.33, rest_height: 0.0}
-  - {name: leg0, fixed: false, grip_width: 0.040, footprint_radius: 0.035, rest_height: 0.0}
-  - {name: leg1, fixed: false, grip_width: 0.040, footprint_radius: 0.035, rest_height: 0.0}
-  - {name: leg2, fixed: false, grip_width: 0.040, footprint_radius: 0.035, rest_height: 0.0}
-  - {name: leg3, fixed: false, grip_width: 0.040, footprint_radius: 0.035, rest_height: 0.0}
+  - {name: leg0, fixed: false, grip_width: 0.034, footprint_radius: 0.035, rest_height: 0.0}
+  - {name: leg1, fixed: false, grip_width: 0.034, footprint_radius: 0.035, rest_height: 0.0}
+  - {name: leg2, fixed: false, grip_width: 0.034, footprint_radius: 0.035, rest_height: 0.0}
+  - {name: leg3, fixed: false, grip_width: 0.034, footprint_radius: 0.035, rest_height: 0.0}
 connections:
   - {part: leg0, target: top, action: screw, part_site: leg0-top____conn_site1, target_site: top-leg0____conn_site1}
   - {part: leg1, target: top, action: screw, part_site: leg1-top____conn_site2, target_site: top-leg1____conn_site2}
