@@ -18,7 +18,11 @@ $(STAMP): $(BIN)/python pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/ccb station --furniture swivel_chair --seed 0 --record demo/station.html --json demo/station.json
+	$(BIN)/ccb assemble swivel_chair --trials 1 --seed 0 --record demo/assembly.html --json demo/assembly.json
+	@$(BIN)/python -c "import json; t = json.load(open('demo/assembly.json'))['trials'][0]; \
+	print('demo: swivel_chair (seed 0)', 'assembled' if t['success'] else 'FAILED: %s' % t['failure'], \
+	'in %.1f s wall, %.1f s simulated' % (t['execution_s'], t['sim_s']))"
+	@echo "recording: demo/assembly.html (self-contained, opens offline in a browser)"
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

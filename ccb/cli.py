@@ -183,6 +183,89 @@ def _run_plan(args) -> dict:
     }
 
 
+def _add_assemble(sub) -> None:
+    from ccb.diagrams.trials import METHODS, RETRIES
+
+    p = sub.add_parser("assemble", help="plan, select and execute assembly trials (Tables III-IV)")
+    p.add_argument("furniture", help="swivel_chair or table")
+    p.add_argument("--trials", type=_positive_int, default=1, help="trials (1)")
+    p.add_argument("--seed", type=_non_negative_int, default=0, help="trial k uses seed + k")
+    p.add_argument(
+        "--estimates", type=Path, nargs="+", action="extend", default=[], metavar="FILE",
+        help="estimate tables (default: the shipped ones, from 500 dynamic walkouts)",
+    )  # fmt: skip
+    p.add_argument("--method", choices=METHODS, default="estimates", help="composition selection")
+    p.add_argument("--retry", choices=RETRIES, default="same", help="after a failed connect")
+    p.add_argument("--record", type=Path, help="record the first trial to this Meshcat HTML")
+    p.add_argument("--json", type=Path, help="write the trials and summary here")
+    p.add_argument("--resume", action="store_true", help="keep the trials the results hold")
+    p.add_argument("--quiet", action="store_true", default=argparse.SUPPRESS, help="no bar")
+    p.set_defaults(run=_run_assemble)
+
+
+def _run_assemble(args) -> dict:
+    from tqdm import tqdm
+
+    from ccb.diagrams.trials import run_trials
+
+    if args.json is not None:
+        results = args.json.with_name(args.json.name + ".trials.jsonl")
+    else:
+        results = Path("assemble.trials.jsonl")
+
+    def line(t: dict) -> None:
+        connects = "; ".join(
+            f"{c['action'].strip('()')}: "
+            + "".join("✓" if a["success"] else "✗" for a in c["attempts"])
+            for c in t["connects"]
+        )
+        outcome = "success" if t["success"] else f"FAILED ({t.get('failure') or 'unknown'})"
+        tqdm.write(
+            f"seed {t['seed']}: {outcome}; {connects or 'no connects'}; planning "
+            f"{t['planning_s'] * 1e3:.1f} ms, selection {t['selection_s'] * 1e3:.2f} ms, "
+            f"execution {t['execution_s']:.1f} s ({t['sim_s']:.1f} s simulated)"
+        )
+
+    report = run_trials(
+        args.furniture, args.trials, args.seed, estimates_paths=args.estimates,
+        method=args.method, retry=args.retry, record=args.record, results=results,
+        resume=args.resume, progress=not args.quiet, on_trial=line,
+    )  # fmt: skip
+    from ccb.stats import wilson_interval
+
+    def _rate(hits: list) -> str:  # a success rate, its count and 95 % Wilson interval
+        if not hits:
+            return "n/a"
+        lo, hi = wilson_interval(sum(hits), len(hits))
+        return (
+            f"{sum(hits) / len(hits):.3f} ({sum(hits)}/{len(hits)}, 95 % CI [{lo:.2f}, {hi:.2f}])"
+        )
+
+    s, trials = report["summary"], report["trials"]
+    attempts = [a["success"] for t in trials for c in t["connects"] for a in c["attempts"]]
+    firsts = [c["attempts"][0]["success"] for t in trials for c in t["connects"] if c["attempts"]]
+    tasks = [t["success"] for t in trials]
+    p_hat = "n/a" if s["mean_p_hat"] is None else f"{s['mean_p_hat']:.3f}"
+    rows = [
+        ("connect success rate", _rate(attempts)),
+        ("task success rate", _rate(tasks)),
+        ("mean planning time", f"{s['planning_s']:.4f} s"),
+        ("mean selection time", f"{s['selection_s']:.6f} s"),
+        ("mean execution time", f"{s['execution_s']:.1f} s wall, {s['sim_s']:.1f} s simulated"),
+        ("mean p̂ of the chosen", f"{p_hat}; first-attempt connect success {_rate(firsts)}"),
+    ]
+    first, last = trials[0]["seed"], trials[-1]["seed"]
+    seeds = f"seeds {first}..{last}" if len(trials) > 1 else f"seed {first}"
+    print(f"{report['furniture']}: {len(trials)} trial{'s' * (len(trials) > 1)} ({seeds})")
+    for name, value in rows:
+        print(f"  {name:<{22 + name.count(chr(0x302))}} {value}")  # p̂ has a combining mark
+    failed = [str(t["seed"]) for t in trials if not t["success"]]
+    if failed:
+        print(f"FAILED: {len(failed)} of {len(trials)} trials (seeds {', '.join(failed)})")
+    print(f"results: {results}" + (f"; recording: {args.record}" if args.record else ""))
+    return {**report, "results": str(results)}
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="ccb", description=__doc__.splitlines()[0])
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -191,6 +274,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_compose(sub)
     _add_estimate(sub)
     _add_plan(sub)
+    _add_assemble(sub)
     return parser
 
 
@@ -210,6 +294,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("ccb: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `ccb plan table | head`: the reader left; nothing to report
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

@@ -159,6 +159,9 @@ def plan_pddl(domain: str, problem: str, heuristic: str = "hff", search: str = "
             parser = Parser(None)
             parser.domInput, parser.probInput = domain, problem
             task = grounding.ground(parser.parse_problem(parser.parse_domain(False), False))
+            # Grounding iterates over sets, so the operator order (and which of several equal
+            # plans the search returns) would follow Python's string hashing; sort it.
+            task.operators.sort(key=lambda op: op.name)
         except (Exception, SystemExit) as exc:  # pyperplan raises many kinds, or exits
             detail = re.sub(r"^error:?\s*", "", str(exc).strip(" '\"!."), flags=re.IGNORECASE)
             if isinstance(exc, StopIteration):

@@ -7,8 +7,7 @@ supervisor pick which composition drives the right arm, and the supervisor itsel
 
 `run_trial` plans, selects (a lookup in the estimates), executes until the supervisor is
 done, and applies the welds the supervisor requests between controller periods (welds are
-plant parameters, which systems cannot write). `run_trials` repeats it over seeds,
-appending each trial's result to a JSONL file as it finishes, so `--resume` loses nothing.
+plant parameters, which systems cannot write). `ccb.diagrams.trials.run_trials` repeats it.
 """
 
 from __future__ import annotations
@@ -19,6 +18,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, PortSwitch
@@ -150,8 +150,8 @@ class Fault:
     """A fault injected when the supervisor's log first shows an event containing `when`.
 
     kind: "bump" turns the arm's joints by `magnitude` [rad] at once (the held part moves
-    with it: a part displaced before connection); "drop" releases the grasp weld (a part
-    dropped in transport).
+    with it: a part displaced before connection); "drop" releases the grasp weld and puts the
+    part 5 cm below the fingers (a part dropped in transport).
     """
 
     when: str
@@ -161,14 +161,24 @@ class Fault:
     def apply(self, diagram, context) -> None:
         station, plant = diagram.station, diagram.station.plant
         plant_context = plant.GetMyMutableContextFromRoot(context)
+        held = [n.split("/")[2] for n in station.welds.active(context) if n.startswith("grasp/")]
+        X_WG = station.gripper_frame("right").CalcPoseInWorld(plant_context)
+        X_GP = {
+            p: X_WG.InvertAndCompose(station.part_body(p).EvalPoseInWorld(plant_context))
+            for p in held
+        }
         if self.kind == "bump":
             for name in arm_joint_names("right"):
                 joint = plant.GetJointByName(name)
                 joint.set_angle(plant_context, joint.get_angle(plant_context) + self.magnitude)
+            X_WG = station.gripper_frame("right").CalcPoseInWorld(plant_context)
+            for part, X in X_GP.items():  # the held part moves with the hand
+                plant.SetFreeBodyPose(plant_context, station.part_body(part), X_WG.multiply(X))
         elif self.kind == "drop":
-            for name in station.welds.active(context):
-                if name.startswith("grasp/"):
-                    station.welds.set(context, name, False)
+            for part, X in X_GP.items():  # out of the fingers, 5 cm below them
+                station.welds.grasp(context, "right", part, False)
+                below = RigidTransform([0.0, 0.0, -0.05]).multiply(X_WG.multiply(X))
+                plant.SetFreeBodyPose(plant_context, station.part_body(part), below)
         else:
             raise ExecutionError(f"unknown fault kind {self.kind!r}; use bump or drop")
 

@@ -170,7 +170,10 @@ def build_station(scenario: Scenario | None = None, meshcat=None) -> Station:
     filter_robot_collisions(plant, scene_graph, baxter)
     _export_ports(builder, plant, baxter)
     if meshcat is not None:
-        params = MeshcatVisualizerParams(role=Role.kIllustration, prefix="visual")
+        # 25 frames/s keeps a recording of a whole assembly near 10 MB.
+        params = MeshcatVisualizerParams(
+            role=Role.kIllustration, prefix="visual", publish_period=0.04
+        )
         MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params)
     station = Station(builder, plant, scene_graph, baxter, parts, spec, welds)
     station.set_name(f"station_{spec.name}")

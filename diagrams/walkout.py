@@ -162,7 +162,8 @@ def _build_plant(builder, config: WalkoutConfig, task: ConnectTask):
     plant.WeldFrames(gripper, plant.GetFrameByName("grasp", part))
     plant.set_gravity_enabled(target, False)  # an obstacle placed at the goal
     plant.Finalize()
-    filter_robot_collisions(plant, scene_graph, arm)
+    # Sampled starts and goals must clear even the torso's convex hull.
+    filter_robot_collisions(plant, scene_graph, arm, body=False)
     part_body = plant.GetBodyByName(task.part, part)
     target_body = plant.GetBodyByName(task.target, target)
     return plant, scene_graph, (arm, part_body, target_body)

@@ -32,7 +32,7 @@ SIDES = ("right", "left")
 NEUTRAL_ARM_Q = (0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0)
 # Finger joint travel [m]: 0 is closed, FINGER_OPEN is fully open.
 FINGER_OPEN = 0.020833
-_CACHE_FORMAT = 2  # bump when the conversion below changes
+_CACHE_FORMAT = 4  # bump when the conversion below changes
 _VISUAL_MAX_FACES = 1500  # per visual mesh, after decimation
 _URDF_PACKAGE = "package://example-robot-data/robots/baxter_description/"
 
@@ -313,13 +313,15 @@ def _axis_angle(axis: np.ndarray, angle: float):
     return AngleAxis(angle, axis / np.linalg.norm(axis))
 
 
-def filter_robot_collisions(plant, scene_graph, baxter) -> None:
+def filter_robot_collisions(plant, scene_graph, baxter, body: bool = True) -> None:
     """Filter Baxter's self-collisions that its coarse geometry gets wrong (after Finalize).
 
     Drake already filters bodies joined by a joint. We also filter all pairs within one arm
     and its gripper, each arm against the torso, pedestal and head geometry, and the
     pairs that touch at the zero or the neutral pose, so an arm still collides with the head,
-    the other arm and everything that is not the robot.
+    the other arm and everything that is not the robot. With `body` False, the arms keep
+    colliding with the torso, pedestal and head geometry (a conservative check for sampled
+    configurations).
     """
     from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
 
@@ -354,6 +356,8 @@ def filter_robot_collisions(plant, scene_graph, baxter) -> None:
             for g in plant.GetCollisionGeometriesForBody(plant.get_body(i))
         ]
         manager.Apply(CollisionFilterDeclaration().ExcludeWithin(GeometrySet(ids)))
+        if not body:
+            continue
         # Drake collides with a mesh's convex hull, and the hulls of the torso and the
         # pedestal fill the space in front of the chest where the arms really pass; the
         # head's collision cylinders (MoveIt's) reach well beyond the head.

@@ -1,0 +1,222 @@
+"""Repeated assembly trials (the paper's Tables III and IV), resumable from a JSONL file.
+
+Trial k of a run with seed S uses the scenario seed S + k: the parts' placement on the work
+table is drawn from it (`ccb.diagrams.scenario.Scenario.seed`), so a trial is reproduced by
+its seed alone and a resumed run draws the same scenes as an uninterrupted one.
+
+The results file is JSON lines: a header naming the run (furniture, seed, trials, method,
+retry, the basis and the estimates used), then one line per trial, written, flushed and
+fsynced as soon as the trial ends. `resume=True` keeps the trials the file holds and runs only
+the missing seeds; a file of another run is refused.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+from tqdm import tqdm
+
+from ccb.basis import default_basis
+from ccb.errors import ExecutionError, ScenarioError
+from ccb.io import atomic_write_text
+
+METHODS = ("estimates", "online")
+RETRIES = ("same", "next")
+RESULTS_FORMAT = "ccb-assembly-trials/1"
+
+
+def run_trials(
+    furniture: str,
+    trials: int,
+    seed: int,
+    *,
+    estimates_paths: Iterable[str | os.PathLike] = (),
+    method: str = "estimates",
+    retry: str = "same",
+    record: str | os.PathLike | None = None,
+    results: Path | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    on_trial: Callable[[dict], None] | None = None,
+    max_sim_s: float = 400.0,
+) -> dict:
+    """Run `trials` assemblies of `furniture`, trial k with scenario seed `seed + k`.
+
+    Returns {"furniture", "trials": [run_trial rows, by seed], "summary": summarize(...)}.
+    `estimates_paths`: estimate tables (else the shipped ones), checked against the basis.
+    `method`: "estimates" selects each connect action's composition by a lookup in them;
+    "online" (walkouts from the current state) is not implemented yet. `retry`: after a
+    failed connect, the "same" composition again or the "next" best. `record`: only the
+    first trial (seed `seed`) records to Meshcat. `results`: the JSONL file (see the module
+    docstring); `resume` needs it. `on_trial(row)` is called as each trial ends (also for
+    the trials a resume finds), in seed order of completion.
+    """
+    from ccb.diagrams.assembly import run_trial, summarize
+    from ccb.diagrams.scenario import load_scenario
+    from ccb.models.furniture import load_furniture
+    from ccb.systems.supervisor import SupervisorSettings
+
+    _check_int("trials", trials, 1)
+    _check_int("seed", seed, 0)
+    if method not in METHODS:
+        raise ExecutionError(f"unknown method {method!r}; choose one of: {', '.join(METHODS)}")
+    if retry not in RETRIES:
+        raise ExecutionError(f"unknown retry {retry!r}; choose one of: {', '.join(RETRIES)}")
+    if resume and results is None:
+        raise ExecutionError("resuming needs a results file to resume from")
+    spec = load_furniture(furniture)  # ModelError naming the furniture if unknown
+    basis = default_basis()
+    actions = sorted({c.action for c in spec.connections})
+    estimates = _selection(method, basis, actions, estimates_paths)
+    settings = SupervisorSettings(retry=retry)
+
+    header = {
+        "results": RESULTS_FORMAT,
+        "furniture": spec.name,
+        "seed": seed,
+        "trials": trials,
+        "method": method,
+        "retry": retry,
+        "basis_hash": basis.hash,
+        "estimates": {a: _fingerprint(estimates[a]) for a in actions},
+    }
+    seeds = [seed + k for k in range(trials)]
+    done: dict[int, dict] = {}
+    if results is not None:
+        results = Path(results)
+        kept = _resume(results, header) if resume else []
+        done = {t["seed"]: t for t in kept if t.get("seed") in seeds}
+        _start(results, header, [done[s] for s in seeds if s in done])
+    if on_trial is not None:
+        for s in seeds:
+            if s in done:
+                on_trial(done[s])
+
+    bar = tqdm(
+        total=trials, initial=len(done), disable=not progress, unit="trial",
+        desc=f"assemble {spec.name}", dynamic_ncols=True,
+    )  # fmt: skip
+    try:
+        for s in seeds:
+            if s in done:
+                continue
+            scenario = load_scenario(furniture=spec.name, seed=s)
+            started = time.perf_counter()
+            try:
+                row = run_trial(
+                    scenario, estimates, basis, settings,
+                    record=record if s == seed else None, max_sim_s=max_sim_s,
+                )  # fmt: skip
+            except RuntimeError as e:  # Drake's (a solver failure); the trials so far are kept
+                first = (str(e).strip().splitlines() or [type(e).__name__])[0].split(". ")[0]
+                kept = f"; the trials before it are in {results}" if results else ""
+                raise ExecutionError(
+                    f"the simulation of trial seed {s} failed ({first}){kept}"
+                ) from e
+            row["wall_s"] = time.perf_counter() - started  # build + simulate + record
+            row = json.loads(json.dumps(row, ensure_ascii=False))
+            if results is not None:
+                _append(results, row)
+            done[s] = row
+            bar.update(1)
+            if on_trial is not None:
+                on_trial(row)
+    finally:
+        bar.close()
+    rows = [done[s] for s in seeds]
+    return {"furniture": spec.name, "trials": rows, "summary": summarize(rows)}
+
+
+def _check_int(name: str, value, low: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        kind = "positive" if low == 1 else "non-negative"
+        raise ScenarioError(f"{name} must be a {kind} integer, not {value!r}")
+
+
+def _selection(method: str, basis, actions: list[str], paths) -> dict:
+    """What run_trial selects compositions with: the estimate tables, by action."""
+    if method == "online":
+        # The lead adds online walkouts (every composition simulated from the current state).
+        raise ExecutionError("--method online is not implemented yet")
+    from ccb.estimates import load_estimates
+
+    return load_estimates(basis, actions, paths)
+
+
+def _fingerprint(table) -> str:
+    """A short hash of an estimate table's content, so a resume uses the same estimates."""
+    return hashlib.sha256(table.to_json().encode()).hexdigest()[:16]
+
+
+def _read(path: Path) -> tuple[dict | None, list[dict]]:
+    """The header and trials of a results file; (None, []) when it is missing or empty. An
+    unterminated last line (a killed writer) is dropped; a bad line elsewhere is an error."""
+    try:
+        text = path.read_text("utf-8", errors="replace")
+    except FileNotFoundError:
+        return None, []
+    except OSError as e:
+        raise ExecutionError(f"cannot read the trials file {path}: {e.strerror or e}") from e
+    lines = text.split("\n")[:-1]
+    if not lines:
+        return None, []
+    try:
+        header = json.loads(lines[0])
+    except json.JSONDecodeError:
+        header = None
+    if not isinstance(header, dict) or header.get("results") != RESULTS_FORMAT:
+        raise ExecutionError(f"{path} is not a ccb assembly trials file (no header line)")
+    trials = []
+    for number, line in enumerate(lines[1:], 2):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            row = None
+        if not isinstance(row, dict) or not isinstance(row.get("seed"), int):
+            raise ExecutionError(f"the trials file {path} is corrupt at line {number}")
+        trials.append(row)
+    return header, trials
+
+
+def _resume(path: Path, header: dict) -> list[dict]:
+    """The trials already in `path` for the run `header` names ([] if there is no file)."""
+    found, trials = _read(path)
+    if found is None:
+        return []
+    for key in dict.fromkeys([*header, *found]):
+        if found.get(key) != header.get(key):
+            raise ExecutionError(
+                f"the trials file {path} belongs to another run ({key} is "
+                f"{found.get(key)!r} there, {header.get(key)!r} here); run without --resume "
+                "to start over"
+            )
+    return trials
+
+
+def _start(path: Path, header: dict, trials: list[dict]) -> None:
+    """(Re)write the results file: the header and the trials kept, atomically."""
+    lines = [header, *trials]
+    text = "".join(json.dumps(x, ensure_ascii=False) + "\n" for x in lines)
+    try:
+        atomic_write_text(path, text)
+    except OSError as e:
+        raise ExecutionError(f"cannot write the trials file {path}: {e.strerror or e}") from e
+
+
+def _append(path: Path, row: dict) -> None:
+    """Append one trial as one JSON line, flushed and fsynced."""
+    line = json.dumps(row, ensure_ascii=False) + "\n"
+    try:
+        with open(path, "a", encoding="utf-8") as f:
+            f.write(line)
+            f.flush()
+            os.fsync(f.fileno())
+    except OSError as e:
+        raise ExecutionError(f"cannot write the trials file {path}: {e.strerror or e}") from e
