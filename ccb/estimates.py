@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any
 from ccb import __version__
 from ccb.composition import Composition
 from ccb.errors import CcbError, EstimatesError
-from ccb.io import atomic_write_text
+from ccb.io import atomic_write_text, read_records
 from ccb.stats import Outcome, eq1_score, mean_interval, wilson_interval
 
 if TYPE_CHECKING:
@@ -441,20 +441,16 @@ def read_jsonl(path: str | os.PathLike[str]) -> list[WalkoutResult]:
     """The walkouts checkpointed in ``path`` ([] if it does not exist). A last line without
     its newline is what a killed writer leaves, and is skipped; a bad line elsewhere is
     corruption and raises EstimatesError."""
+    return [
+        walkout_from_record(r, path) for r in read_records(path, EstimatesError, "checkpoint")[1]
+    ]
+
+
+def walkout_from_record(record: dict, path) -> WalkoutResult:
     try:
-        text = Path(path).read_text("utf-8", errors="replace")
-    except FileNotFoundError:
-        return []
-    lines = text.split("\n")[:-1]  # the piece after the last newline is unterminated: skip it
-    results = []
-    for number, line in enumerate(lines, 1):
-        if not line.strip():
-            continue
-        try:
-            results.append(WalkoutResult.from_dict(json.loads(line)))
-        except (json.JSONDecodeError, EstimatesError) as e:
-            raise EstimatesError(f"checkpoint {path} line {number} is corrupt: {e}") from None
-    return results
+        return WalkoutResult.from_dict(record)
+    except EstimatesError as e:
+        raise EstimatesError(f"checkpoint {path} holds a corrupt walkout: {e}") from None
 
 
 # ---- checks -----------------------------------------------------------------------------

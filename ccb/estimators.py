@@ -24,8 +24,8 @@ from typing import TYPE_CHECKING, Any
 
 from ccb import __version__
 from ccb.errors import EstimatesError
-from ccb.estimates import WalkoutResult
-from ccb.io import atomic_write_text
+from ccb.estimates import WalkoutResult, walkout_from_record
+from ccb.io import atomic_write_text, read_records
 from ccb.stats import Outcome
 
 if TYPE_CHECKING:
@@ -144,32 +144,11 @@ def write_checkpoint_header(path: str | Path, header: dict[str, Any]) -> Path:
 
 def read_checkpoint(path: str | Path) -> tuple[dict[str, Any] | None, list[WalkoutResult]]:
     """The header and walkouts of a checkpoint; (None, []) when it is missing or holds no
-    complete line. As with ``read_jsonl``, an unterminated last line (a killed writer) is
-    skipped and a bad line elsewhere is corruption (EstimatesError)."""
-    try:
-        text = Path(path).read_text("utf-8", errors="replace")
-    except FileNotFoundError:
-        return None, []
-    except OSError as e:
-        raise EstimatesError(f"cannot read checkpoint {path}: {e.strerror or e}.") from e
-    lines = text.split("\n")[:-1]
-    if not lines:
-        return None, []
-    try:
-        header = json.loads(lines[0])
-    except json.JSONDecodeError:
-        header = None
-    if not isinstance(header, dict) or header.get("checkpoint") != CHECKPOINT_FORMAT:
-        raise EstimatesError(f"{path} is not a ccb walkout checkpoint (no header line).")
-    results = []
-    for number, line in enumerate(lines[1:], 2):
-        if not line.strip():
-            continue
-        try:
-            results.append(WalkoutResult.from_dict(json.loads(line)))
-        except (json.JSONDecodeError, EstimatesError) as e:
-            raise EstimatesError(f"checkpoint {path} line {number} is corrupt: {e}") from None
-    return header, results
+    complete line (see ``ccb.io.read_records``)."""
+    header, records = read_records(
+        path, EstimatesError, "walkout checkpoint", ("checkpoint", CHECKPOINT_FORMAT)
+    )
+    return header, [walkout_from_record(r, path) for r in records]
 
 
 def resume_checkpoint(path: str | Path, header: dict[str, Any]) -> list[WalkoutResult]:

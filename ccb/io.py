@@ -31,3 +31,36 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
 def atomic_write_json(path: str | Path, data) -> Path:
     """Write `data` as indented JSON, atomically."""
     return atomic_write_text(path, json.dumps(data, indent=2, ensure_ascii=False) + "\n")
+
+
+def read_records(path: str | Path, error: type[Exception], what: str, header=None):
+    """(header, records) of a JSONL file: one JSON object a line, the first one a header when
+    `header` = (key, value) names it. ((None or no header), []) when the file is missing.
+
+    A last line without its newline is what a killed writer leaves, and is dropped; a bad
+    line elsewhere, or a missing header, raises `error` naming `what` and the line.
+    """
+    path = Path(path)
+    try:
+        lines = path.read_text("utf-8", errors="replace").split("\n")[:-1]
+    except FileNotFoundError:
+        return None, []
+    except OSError as e:
+        raise error(f"cannot read the {what} {path}: {e.strerror or e}") from e
+    records = []
+    for number, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            record = None
+        if not isinstance(record, dict):
+            raise error(f"the {what} {path}: line {number} is corrupt")
+        records.append(record)
+    if header is None or not records:
+        return None, records
+    key, value = header
+    if records[0].get(key) != value:
+        raise error(f"{path} is not a ccb {what} (no header line)")
+    return records[0], records[1:]

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -28,37 +27,12 @@ from ccb.composition import Composition
 from ccb.controllers import Controller, FrameGoal, ScrewController, controllers_from_basis
 from ccb.diagrams.scenario import Scenario
 from ccb.diagrams.station import Station, build_station
+from ccb.diagrams.walkout import connect_task
 from ccb.errors import ControllerError, ModelError
 from ccb.models.baxter import FINGER_OPEN, NEUTRAL_ARM_Q, SIDES
 from ccb.systems.composition import NullspaceComposition
 from ccb.systems.controllers import ControllerSystem
 from ccb.systems.kinematics import ArmKinematics
-
-# Which part a connect action holds, by furniture, for `ccb compose`.
-DEFAULT_PART = {"insert": "column", "screw": "leg0"}
-
-
-@dataclass(frozen=True)
-class ConnectTask:
-    """A connect action instance: drive `part_site` of the held `part` onto `target_site`."""
-
-    action: str
-    part: str
-    target: str
-    part_site: str
-    target_site: str
-    angles: tuple[float, ...]  # [deg] allowed rotations about the site z axis; () = any
-
-
-def connect_task(spec, action: str, part: str | None = None) -> ConnectTask:
-    """The connection of `spec` that `action` makes with `part` (by default the first one)."""
-    for c in spec.connections:
-        if c.action == action and (part is None or c.part == part):
-            return ConnectTask(action, c.part, c.target, c.part_site, c.target_site, c.angles)
-    raise ControllerError(
-        f"furniture {spec.name!r} has no {action!r} connection"
-        + (f" for part {part!r}" if part else "")
-    )
 
 
 class ComposeDiagram(Diagram):
@@ -270,9 +244,7 @@ def run_compose(
         raise ControllerError(f"steps must be a positive integer, not {steps!r}")
     from ccb.models.furniture import load_furniture
 
-    task = connect_task(
-        load_furniture(scenario.furniture), action, part or DEFAULT_PART.get(action)
-    )
+    task = connect_task(load_furniture(scenario.furniture), action, part)
     controllers = controllers_from_basis(basis, composition.priority)
     meshcat = start_meshcat() if record else None
     diagram = build_compose_diagram(scenario, composition, controllers, meshcat=meshcat)

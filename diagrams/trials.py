@@ -23,7 +23,7 @@ from tqdm import tqdm
 
 from ccb.basis import default_basis
 from ccb.errors import ExecutionError, ScenarioError
-from ccb.io import atomic_write_text
+from ccb.io import atomic_write_text, read_records
 
 METHODS = ("estimates", "online")
 RETRIES = ("same", "next")
@@ -154,34 +154,13 @@ def _fingerprint(table) -> str:
 
 
 def _read(path: Path) -> tuple[dict | None, list[dict]]:
-    """The header and trials of a results file; (None, []) when it is missing or empty. An
-    unterminated last line (a killed writer) is dropped; a bad line elsewhere is an error."""
-    try:
-        text = path.read_text("utf-8", errors="replace")
-    except FileNotFoundError:
-        return None, []
-    except OSError as e:
-        raise ExecutionError(f"cannot read the trials file {path}: {e.strerror or e}") from e
-    lines = text.split("\n")[:-1]
-    if not lines:
-        return None, []
-    try:
-        header = json.loads(lines[0])
-    except json.JSONDecodeError:
-        header = None
-    if not isinstance(header, dict) or header.get("results") != RESULTS_FORMAT:
-        raise ExecutionError(f"{path} is not a ccb assembly trials file (no header line)")
-    trials = []
-    for number, line in enumerate(lines[1:], 2):
-        if not line.strip():
-            continue
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError:
-            row = None
-        if not isinstance(row, dict) or not isinstance(row.get("seed"), int):
-            raise ExecutionError(f"the trials file {path} is corrupt at line {number}")
-        trials.append(row)
+    """The header and trials of a results file; (None, []) when it is missing or empty."""
+    header, trials = read_records(
+        path, ExecutionError, "assembly trials file", ("results", RESULTS_FORMAT)
+    )
+    for trial in trials:
+        if not isinstance(trial.get("seed"), int):
+            raise ExecutionError(f"the trials file {path} holds a trial without a seed")
     return header, trials
 
 
