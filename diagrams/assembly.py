@@ -12,10 +12,8 @@ plant parameters, which systems cannot write). `ccb.diagrams.trials.run_trials` 
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import numpy as np
 from pydrake.math import RigidTransform
@@ -272,16 +270,3 @@ def summarize(trials: list[dict]) -> dict:
         "execution_s": mean("execution_s"),
         "sim_s": mean("sim_s"),
     }
-
-
-def load_trials(path: Path) -> list[dict]:
-    """Trials already in a JSONL results file (a half-written last line is dropped)."""
-    if not path.exists():
-        return []
-    trials = []
-    for line in path.read_text().splitlines():
-        try:
-            trials.append(json.loads(line))
-        except json.JSONDecodeError:
-            break
-    return trials
