@@ -266,6 +266,21 @@ def _run_assemble(args) -> dict:
     return {**report, "results": str(results)}
 
 
+def _add_bench(sub) -> None:
+    p = sub.add_parser("bench", help="measure walkout, update, planning and assembly speed")
+    p.add_argument("--quick", action="store_true", help="a few repeats, within ~3 minutes")
+    p.add_argument("--json", type=Path, help="write every figure here")
+    p.set_defaults(run=_run_bench)
+
+
+def _run_bench(args) -> dict:
+    from ccb.diagrams.bench import run_bench, summary
+
+    report = run_bench(quick=args.quick)
+    print("\n".join(summary(report)))
+    return report
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="ccb", description=__doc__.splitlines()[0])
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -275,6 +290,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_estimate(sub)
     _add_plan(sub)
     _add_assemble(sub)
+    _add_bench(sub)
     return parser
 
 

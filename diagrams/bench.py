@@ -1,0 +1,363 @@
+"""`ccb bench`: how fast the pieces run (issue 7: measure, do not optimise).
+
+Every figure is ``{"median", "min", "max", "repeats"}`` over ``repeats`` repetitions:
+
+- ``walkouts_per_s``: walkouts per wall second, insert (2 compositions) and screw
+  (6 compositions) mixed, ``n`` walkouts each, through `run_walkouts`, with 1 worker and
+  with all cores (``os.cpu_count()``); early stops count as walkouts. The wall time includes
+  building the workers (and, with all cores, starting the process pool) every repetition.
+- ``montecarlo_per_s``: the same dynamic walkouts (same compositions, same start and goal from
+  the same seeds) through Drake's ``MonteCarloSimulation``, which builds a fresh
+  `WalkoutDiagram` and Simulator per sample; its output is the final composed potential φ_a.
+  Its Python binding takes no parallelism argument, so it is serial: ``workers_all`` repeats
+  the serial figure. ``montecarlo_agreement`` is the fraction of samples whose final φ_a
+  equals the walkout runner's (1.0: the baseline ran the same walkouts).
+  ``ratio_vs_montecarlo``: ccb's dynamic rate over that serial baseline, repetition by
+  repetition.
+- ``update_us``: one controller-and-composition update of ``pos ◁ rot`` (frame state, each
+  controller's step, `Composer.step`) at random configurations; ``floor_us``: the control
+  plant's own SetPositions + CalcPoseInWorld + CalcJacobianSpatialVelocity for that frame;
+  ``update_over_floor`` their ratio.
+- ``plant_step_us``: one step of the walkout plant, the reused Simulator of a dynamic worker
+  advanced with the arm holding still (its goals met; the composer still updates at 20 Hz).
+- ``planning_s``: pyperplan A* (`ccb.pddl.plan`) for the chair, the table and generated tables
+  of 8, 16 and 32 legs; ``selection_us``: `EstimateTable.best()` on a shipped table (a
+  lookup: the table ranks its estimates when it loads).
+- ``assembly_wall_s`` and ``real_time_factor`` (simulated over wall seconds): one `run_trial`
+  (seed 0) per furniture; ``--quick`` runs only the chair and reports the table as null.
+
+Reading the output: rates (``*_per_s``) are higher-is-better, times (``*_us``, ``*_s``)
+lower-is-better; read the median and use min..max as the noise band, which on a busy machine
+can be wide. ``ratio_vs_montecarlo`` above 1 is the speed-up of reusing one Simulator per
+composition (and, for ``workers_all``, of the process pool) over Drake's build-per-sample
+Monte Carlo loop. ``update_over_floor`` says how much of a controller update is Python and
+linear algebra beyond Drake's own kinematics (1 would be all Drake). ``real_time_factor``
+above 1 means the assembly simulates faster than real time. ``--quick`` figures come from
+few walkouts and repetitions: compare them with each other, not with a full run.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import platform
+import statistics
+import time
+import timeit
+from dataclasses import dataclass
+from importlib import metadata
+
+import numpy as np
+
+from ccb.basis import default_basis
+from ccb.composer import Composer, Progress
+from ccb.composition import Composition
+from ccb.estimates import load_estimates, walkout_seed
+
+from .runner import run_walkouts
+from .walkout import WalkoutConfig, WalkoutDiagram, WalkoutWorker
+
+ACTIONS = {"insert": "swivel_chair", "screw": "table"}  # action -> furniture
+PLANS = ("swivel_chair", "table", 8, 16, 32)  # furniture, or generated tables of n legs
+ASSEMBLIES = ("swivel_chair", "table")
+
+
+@dataclass(frozen=True)
+class Scale:
+    """How much to measure."""
+
+    n: int  # walkouts per composition, per repetition
+    repeats: int
+    configurations: int  # random configurations per timed update loop
+    plant_steps: int
+    assemblies: tuple[str, ...]  # furniture to run a trial of; the others are null
+    compositions: int | None = None  # per action, first ones (None: all)
+
+
+QUICK = Scale(n=2, repeats=3, configurations=200, plant_steps=200, assemblies=("swivel_chair",))
+FULL = Scale(n=10, repeats=5, configurations=1000, plant_steps=1000, assemblies=ASSEMBLIES)
+
+
+def stats(samples) -> dict:
+    """{"median", "min", "max", "repeats"} of the samples."""
+    samples = [float(s) for s in samples]
+    return {
+        "median": statistics.median(samples),
+        "min": min(samples),
+        "max": max(samples),
+        "repeats": len(samples),
+    }
+
+
+def _configs(fidelity: str, scale: Scale) -> list[tuple[WalkoutConfig, list[str]]]:
+    basis = default_basis()
+    return [
+        (
+            WalkoutConfig(furniture=furniture, action=action, fidelity=fidelity),
+            [c.label for c in basis.action_space(action)][: scale.compositions],
+        )
+        for action, furniture in ACTIONS.items()
+    ]
+
+
+def _walkout_rate(fidelity: str, workers: int, scale: Scale, seed: int):
+    """(walkouts per wall second, the results) of one mixed run."""
+    from . import runner
+
+    runner._local.__dict__.pop("workers", None)  # workers_1 builds its workers, as a pool does
+    started = time.perf_counter()
+    results = []
+    for config, labels in _configs(fidelity, scale):
+        results += run_walkouts(config, labels, scale.n, seed, workers=workers, progress=False)
+    return len(results) / (time.perf_counter() - started), results
+
+
+def _montecarlo_rate(scale: Scale, seed: int):
+    """(walkouts per wall second, final φ_a of each) by Drake's MonteCarloSimulation."""
+    from pydrake.common import RandomGenerator
+    from pydrake.common.value import AbstractValue
+    from pydrake.systems.analysis import MonteCarloSimulation, Simulator
+    from pydrake.systems.framework import EventStatus
+
+    started = time.perf_counter()
+    items = []
+    for config, labels in _configs("dynamic", scale):
+        worker = WalkoutWorker(config)
+        items += [(worker, label, i) for label in labels for i in range(scale.n)]
+    queue, current = iter(items), {}
+    steps = items[0][0].config.steps
+    period = items[0][0].config.settings.period
+
+    def make_simulator(generator):
+        worker, label, index = next(queue)
+        composition = Composition.parse(label)
+        rng = np.random.default_rng(walkout_seed(seed, label, index))
+        q_start, q_goal, X_WT = worker.sample(rng)
+        d = WalkoutDiagram(worker.config, worker.task, composition, worker.controllers)
+        # RandomSimulation resets the context to the defaults: the start lives there.
+        d.plant.SetDefaultPositions(d.arm, q_start)
+        d.plant.SetDefaultFloatingBaseBodyPose(d.target_body, X_WT)
+        context = d.CreateDefaultContext()
+        goals = worker.goals(q_start, q_goal)
+        for name in composition.priority:
+            d.GetInputPort(f"grasp_{name}").FixValue(context, worker.X_GF)
+            goal = goals[name]
+            value = [goal] if isinstance(goal, float) else AbstractValue.Make(goal)
+            d.GetInputPort(f"goal_{name}").FixValue(context, value)
+        simulator = Simulator(d, context)
+        status = d.composer.GetOutputPort("status")
+        sub = d.composer.GetMyContextFromRoot(context)
+
+        def monitor(_):  # the walkout's early stop, as in WalkoutWorker
+            x = status.Eval(sub)
+            if x[1] or x[2] or x[3] >= steps:
+                return EventStatus.ReachedTermination(d.composer, "walkout done")
+            return EventStatus.DidNothing()
+
+        simulator.set_monitor(monitor)
+        current.update(diagram=d, context=context, simulator=simulator)
+        return simulator
+
+    def output(system, context):
+        return current["diagram"].composer.status(context)["phi"]
+
+    results = MonteCarloSimulation(
+        make_simulator=make_simulator, output=output, final_time=(steps + 0.5) * period,
+        num_samples=len(items), generator=RandomGenerator(seed),
+    )  # fmt: skip
+    return len(items) / (time.perf_counter() - started), [r.output for r in results]
+
+
+def _agreement(results, phis) -> float:
+    same = [
+        math.isclose(r.phi_end, phi, rel_tol=1e-6, abs_tol=1e-9)
+        for r, phi in zip(results, phis, strict=True)
+    ]
+    return sum(same) / len(same)
+
+
+def _update_and_floor(scale: Scale) -> tuple[list[float], list[float]]:
+    """Per-update µs of pos ◁ rot, and of the control plant's pose and Jacobian alone, by
+    repetition (alternating, so both see the same load)."""
+    from pydrake.multibody.tree import JacobianWrtVariable
+
+    from ccb.models.baxter import baxter_control_plant, gripper_frame_name
+
+    worker = WalkoutWorker(WalkoutConfig(fidelity="kinematic"))
+    kin, X_GF = worker.kinematics, worker.X_GF
+    composition = Composition.parse("pos ◁ rot")
+    controllers = [worker.controllers[n] for n in composition.priority]
+    rng = np.random.default_rng(0)
+    q_goal = rng.uniform(kin.q_lo, kin.q_hi)
+    goals = worker.goals(q_goal, q_goal)
+    goal_values = [goals[n] for n in composition.priority]
+    composer = Composer(kin.q_lo, kin.q_hi, kin.v_max, worker.config.settings)
+    qs = rng.uniform(kin.q_lo, kin.q_hi, (scale.configurations, kin.num_joints))
+
+    def update():
+        for q in qs:
+            frame = kin.frame_state(q, X_GF)
+            steps = [c.step(frame, g) for c, g in zip(controllers, goal_values, strict=True)]
+            composer.step(steps, q, Progress())
+
+    plant, joints = baxter_control_plant(kin.side)
+    context = plant.CreateDefaultContext()
+    gripper, world = plant.GetFrameByName(gripper_frame_name(kin.side)), plant.world_frame()
+    index = [plant.get_joint(j).position_start() for j in joints]
+    full = np.tile(plant.GetPositions(context), (len(qs), 1))
+    full[:, index] = qs
+    p_GF = X_GF.translation()
+
+    def floor():
+        for q in full:
+            plant.SetPositions(context, q)
+            gripper.CalcPoseInWorld(context)
+            plant.CalcJacobianSpatialVelocity(
+                context, JacobianWrtVariable.kV, gripper, p_GF, world, world
+            )
+
+    update(), floor()  # warm up
+    times = [(timeit.timeit(update, number=1), timeit.timeit(floor, number=1))
+             for _ in range(scale.repeats)]  # fmt: skip
+    return [u / len(qs) * 1e6 for u, _ in times], [f / len(qs) * 1e6 for _, f in times]
+
+
+def _plant_step_us(scale: Scale) -> dict:
+    """µs per plant step of a dynamic worker's reused Simulator, the arm holding still."""
+    from pydrake.common.value import AbstractValue
+    from pydrake.multibody.math import SpatialVelocity
+
+    worker = WalkoutWorker(WalkoutConfig())
+    composition = Composition.parse("pos ◁ rot")
+    run = worker._simulation(composition)
+    d, context = run.diagram, run.context
+    q, _, X_WT = worker.sample(np.random.default_rng(0))
+    goals = worker.goals(q, q)  # the goal is where the arm is: met, it holds
+    for name in composition.priority:
+        goal = goals[name]
+        value = [goal] if isinstance(goal, float) else AbstractValue.Make(goal)
+        d.GetInputPort(f"goal_{name}").FixValue(context, value)
+    run.simulator.clear_monitor()
+    samples = []
+    for _ in range(scale.repeats):
+        context.SetTime(0.0)
+        d.plant.SetPositions(run.plant_context, d.arm, q)
+        d.plant.SetVelocities(run.plant_context, d.arm, np.zeros(len(q)))
+        d.plant.SetFreeBodyPose(run.plant_context, d.target_body, X_WT)
+        d.plant.SetFreeBodySpatialVelocity(run.plant_context, d.target_body, SpatialVelocity.Zero())
+        run.simulator.Initialize()
+        started = time.perf_counter()
+        run.simulator.AdvanceTo(scale.plant_steps * worker.config.time_step)
+        samples.append((time.perf_counter() - started) / scale.plant_steps * 1e6)
+    return stats(samples)
+
+
+def _planning(scale: Scale) -> dict:
+    from ccb.models.furniture import load_furniture
+    from ccb.pddl import generated_table, plan
+
+    out = {}
+    for which in PLANS:
+        spec = generated_table(which) if isinstance(which, int) else load_furniture(which)
+        out[spec.name] = stats(plan(spec).planning_s for _ in range(scale.repeats))
+    return out
+
+
+def _selection_us(scale: Scale) -> dict:
+    table = load_estimates(default_basis(), ["insert"])["insert"]
+    number = 1000
+    times = timeit.repeat(table.best, number=number, repeat=scale.repeats)
+    return stats(t / number * 1e6 for t in times)
+
+
+def _assembly(scale: Scale) -> tuple[dict, dict]:
+    from .assembly import run_trial
+    from .scenario import load_scenario
+
+    basis = default_basis()
+    estimates = load_estimates(basis, list(ACTIONS))
+    wall, factor = {}, {}
+    for furniture in ASSEMBLIES:
+        wall[furniture] = factor[furniture] = None
+        if furniture in scale.assemblies:
+            row = run_trial(load_scenario(furniture=furniture, seed=0), estimates, basis)
+            wall[furniture] = stats([row["execution_s"]])
+            factor[furniture] = stats([row["sim_s"] / row["execution_s"]])
+    return wall, factor
+
+
+def run_bench(quick: bool = True, scale: Scale | None = None, seed: int = 0) -> dict:
+    """Every figure of the bench (see the module docstring), as a JSON-ready dict."""
+    scale = scale or (QUICK if quick else FULL)
+    cores = os.cpu_count() or 1
+    rates = {"dynamic": {"workers_1": [], "workers_all": []}}
+    rates["kinematic"] = {"workers_1": [], "workers_all": []}
+    montecarlo, agreement = [], []
+    for _ in range(scale.repeats):
+        for fidelity, by_workers in rates.items():
+            for key, workers in (("workers_1", 1), ("workers_all", cores)):
+                rate, results = _walkout_rate(fidelity, workers, scale, seed)
+                by_workers[key].append(rate)
+                if fidelity == "dynamic" and key == "workers_1":
+                    mc_rate, phis = _montecarlo_rate(scale, seed)
+                    montecarlo.append(mc_rate)
+                    agreement.append(_agreement(results, phis))
+    dynamic = rates["dynamic"]
+    update, floor = _update_and_floor(scale)
+    wall, factor = _assembly(scale)
+    return {
+        "machine": {
+            "cpu_count": cores,
+            "python": platform.python_version(),
+            "drake": metadata.version("drake"),
+        },
+        "quick": quick,
+        "scale": {k: v for k, v in scale.__dict__.items()},
+        "walkouts_per_s": {f: {k: stats(v) for k, v in r.items()} for f, r in rates.items()},
+        "montecarlo_per_s": {"workers_1": stats(montecarlo), "workers_all": stats(montecarlo)},
+        "montecarlo_parallel": False,
+        "montecarlo_agreement": min(agreement),
+        "ratio_vs_montecarlo": {
+            k: stats(a / b for a, b in zip(dynamic[k], montecarlo, strict=True)) for k in dynamic
+        },
+        "update_us": stats(update),
+        "floor_us": stats(floor),
+        "update_over_floor": stats(u / f for u, f in zip(update, floor, strict=True)),
+        "plant_step_us": _plant_step_us(scale),
+        "planning_s": _planning(scale),
+        "selection_us": _selection_us(scale),
+        "assembly_wall_s": wall,
+        "real_time_factor": factor,
+    }
+
+
+def summary(report: dict) -> list[str]:
+    """One line per figure: the median, and min..max over the repeats."""
+
+    def fmt(s, unit="", digits=3):
+        if s is None:
+            return "not run"
+        g = f"{{:.{digits}g}}"
+        return f"{g.format(s['median'])}{unit} ({g.format(s['min'])}..{g.format(s['max'])})"
+
+    w, r = report["walkouts_per_s"], report["ratio_vs_montecarlo"]
+    m, cores = report["montecarlo_per_s"], report["machine"]["cpu_count"]
+    lines = [
+        f"walkouts/s dynamic: {fmt(w['dynamic']['workers_1'])} with 1 worker, "
+        f"{fmt(w['dynamic']['workers_all'])} with {cores}",
+        f"walkouts/s kinematic: {fmt(w['kinematic']['workers_1'])} with 1 worker, "
+        f"{fmt(w['kinematic']['workers_all'])} with {cores}",
+        f"MonteCarloSimulation (serial): {fmt(m['workers_1'])} walkouts/s, agreement "
+        f"{report['montecarlo_agreement']:.2f}; ccb ×{fmt(r['workers_1'])} with 1 worker, "
+        f"×{fmt(r['workers_all'])} with {cores}",
+        f"update: {fmt(report['update_us'], ' µs')}; floor {fmt(report['floor_us'], ' µs')}; "
+        f"×{fmt(report['update_over_floor'])}",
+        f"plant step: {fmt(report['plant_step_us'], ' µs')}",
+        "planning: " + ", ".join(f"{k} {fmt(v, ' s')}" for k, v in report["planning_s"].items()),
+        f"selection: {fmt(report['selection_us'], ' µs')}",
+    ]
+    for furniture, wall in report["assembly_wall_s"].items():
+        factor = report["real_time_factor"][furniture]
+        measured = f"{fmt(wall, ' s')} wall, real-time factor {fmt(factor)}"
+        lines.append(f"assembly {furniture}: {measured if wall else 'not run'}")
+    return lines

@@ -1,0 +1,40 @@
+"""`ccb bench` at a tiny scale: the report's schema only, never its speed."""
+
+from __future__ import annotations
+
+import json
+
+from ccb.diagrams.bench import Scale, run_bench, summary
+
+TINY = Scale(n=1, repeats=1, configurations=5, plant_steps=5, assemblies=(), compositions=1)
+STATS = {"median", "min", "max", "repeats"}
+
+
+def _check(figure) -> None:
+    assert set(figure) == STATS
+    assert figure["repeats"] == 1
+    assert all(figure[k] >= 0 for k in ("median", "min", "max"))
+
+
+def test_bench_schema():
+    report = run_bench(quick=True, scale=TINY)
+    json.dumps(report)  # JSON-ready
+    assert report["quick"] is True
+    assert report["machine"]["cpu_count"] >= 1
+    assert report["machine"]["python"] and report["machine"]["drake"]
+    for fidelity in ("dynamic", "kinematic"):
+        for workers in ("workers_1", "workers_all"):
+            _check(report["walkouts_per_s"][fidelity][workers])
+    for key in ("montecarlo_per_s", "ratio_vs_montecarlo"):
+        assert set(report[key]) == {"workers_1", "workers_all"}
+        for figure in report[key].values():
+            _check(figure)
+    assert 0 <= report["montecarlo_agreement"] <= 1
+    for key in ("update_us", "floor_us", "update_over_floor", "plant_step_us", "selection_us"):
+        _check(report[key])
+    assert set(report["planning_s"]) == {"swivel_chair", "table", "table_8", "table_16", "table_32"}
+    for figure in report["planning_s"].values():
+        _check(figure)
+    for key in ("assembly_wall_s", "real_time_factor"):
+        assert report[key] == {"swivel_chair": None, "table": None}  # not run at this scale
+    assert len(summary(report)) >= 9
