@@ -18,14 +18,14 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, PortSwitch
 
 from ccb.basis import default_basis
 from ccb.composer import ComposerSettings
 from ccb.composition import Composition
 from ccb.diagrams.scenario import Scenario
-from ccb.diagrams.station import build_station
+from ccb.diagrams.station import StationDiagram, build_station
 from ccb.errors import EstimatesError, ExecutionError
 from ccb.models.baxter import NEUTRAL_ARM_Q, arm_joint_names
 from ccb.pddl import plan as pddl_plan
@@ -35,20 +35,13 @@ from ccb.systems.kinematics import ArmKinematics
 from ccb.systems.supervisor import JOINT, POSE, Supervisor, SupervisorSettings, move_controllers
 
 
-class AssemblyDiagram(Diagram):
+class AssemblyDiagram(StationDiagram):
     """The station, the compositions, the switch and the supervisor."""
 
     def __init__(self, builder, station, supervisor, compositions):
-        super().__init__()
-        builder.BuildInto(self)
-        self.station = station
+        super().__init__(builder, station)
         self.supervisor: Supervisor = supervisor
         self.compositions: dict[Composition, NullspaceComposition] = compositions
-
-    def CreateDefaultContext(self):
-        context = super().CreateDefaultContext()
-        self.station.welds.deactivate_all(context)
-        return context
 
 
 def build_assembly_diagram(

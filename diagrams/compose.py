@@ -19,38 +19,30 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus
+from pydrake.systems.framework import DiagramBuilder, EventStatus
 from pydrake.systems.primitives import ConstantVectorSource
 
 from ccb.composer import ComposerSettings
 from ccb.composition import Composition
 from ccb.controllers import Controller, FrameGoal, ScrewController, controllers_from_basis
 from ccb.diagrams.scenario import Scenario
-from ccb.diagrams.station import Station, build_station
+from ccb.diagrams.station import Station, StationDiagram, build_station
 from ccb.diagrams.walkout import connect_task
 from ccb.errors import ControllerError, ModelError
-from ccb.models.baxter import FINGER_OPEN, NEUTRAL_ARM_Q, SIDES
+from ccb.models.baxter import FINGER_OPEN, NEUTRAL_ARM_Q, SIDES, arm_joint_names
 from ccb.systems.composition import NullspaceComposition
 from ccb.systems.controllers import ControllerSystem
 from ccb.systems.kinematics import ArmKinematics
 
 
-class ComposeDiagram(Diagram):
+class ComposeDiagram(StationDiagram):
     """The station with one composition driving an arm; handles on the parts inside."""
 
     def __init__(self, builder, station, composition_system, controller_systems, kinematics):
-        super().__init__()
-        builder.BuildInto(self)
-        self.station: Station = station
+        super().__init__(builder, station)
         self.composition: NullspaceComposition = composition_system
         self.controllers: dict[str, ControllerSystem] = controller_systems
         self.kinematics: ArmKinematics = kinematics
-
-    def CreateDefaultContext(self):
-        """A default context with every weld inactive (see Station.CreateDefaultContext)."""
-        context = super().CreateDefaultContext()
-        self.station.welds.deactivate_all(context)
-        return context
 
 
 def build_compose_diagram(
@@ -112,18 +104,12 @@ def put_in_hand(diagram: ComposeDiagram, context, part: str, q: np.ndarray, side
     """Set the arm to q [rad], the part in the gripper at its grasp, and weld it there."""
     station, plant = diagram.station, diagram.station.plant
     plant_context = plant.GetMyMutableContextFromRoot(context)
-    for joint, angle in zip(_arm_joints(plant, side), q, strict=True):
-        joint.set_angle(plant_context, angle)
+    for name, angle in zip(arm_joint_names(side), q, strict=True):
+        plant.GetJointByName(name).set_angle(plant_context, angle)
     X_WG = station.gripper_frame(side).CalcPoseInWorld(plant_context)
     X_PG = station.frame(part, "grasp").GetFixedPoseInBodyFrame()
     plant.SetFreeBodyPose(plant_context, station.part_body(part), X_WG.multiply(X_PG.inverse()))
     station.welds.grasp(context, side, part)
-
-
-def _arm_joints(plant, side):
-    from ccb.models.baxter import arm_joint_names
-
-    return [plant.GetJointByName(n) for n in arm_joint_names(side)]
 
 
 def in_collision(diagram: ComposeDiagram, context, depth: float = 1e-3) -> bool:

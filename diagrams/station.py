@@ -145,6 +145,21 @@ class Station(Diagram):
         return self.plant.GetFrameByName(gripper_frame_name(side), self.baxter)
 
 
+class StationDiagram(Diagram):
+    """A diagram around a station (compose, assembly): its default context has every weld
+    inactive too, as the station's own does."""
+
+    def __init__(self, builder: DiagramBuilder, station: Station):
+        super().__init__()
+        builder.BuildInto(self)
+        self.station = station
+
+    def CreateDefaultContext(self):
+        context = super().CreateDefaultContext()
+        self.station.welds.deactivate_all(context)
+        return context
+
+
 def build_station(scenario: Scenario | None = None, meshcat=None) -> Station:
     """Build the station of `scenario` (validated), with Meshcat visualisation when given."""
     scenario = (scenario or Scenario()).validate()

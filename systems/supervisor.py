@@ -130,6 +130,7 @@ class Supervisor(LeafSystem):
         self._controllers = {}
         self._switch = list(switch_indices or [i + 1 for i in range(len(slots))])
         self._side = "right"
+        self._joints = [self._plant.GetJointByName(n) for n in arm_joint_names(self._side)]
         self._gripper_frame = station.gripper_frame(self._side)
         self._plant_context = self._plant.CreateDefaultContext()
         self._body_poses = self.DeclareAbstractInputPort(
@@ -243,7 +244,7 @@ class Supervisor(LeafSystem):
     def _poses(self, context):
         """Refresh the supervisor's plant context from the measured body poses and arm."""
         q = self._arm_state.Eval(context)[:7]
-        for joint, angle in zip(self._arm_joints(), q, strict=True):
+        for joint, angle in zip(self._joints, q, strict=True):
             joint.set_angle(self._plant_context, angle)
         poses = self._body_poses.Eval(context)
         for part in self._station.parts:
@@ -251,9 +252,6 @@ class Supervisor(LeafSystem):
             if not self._spec.part(part).fixed:
                 self._plant.SetFreeBodyPose(self._plant_context, body, poses[int(body.index())])
         return q
-
-    def _arm_joints(self):
-        return [self._plant.GetJointByName(n) for n in arm_joint_names(self._side)]
 
     def _frame(self, part, name) -> RigidTransform:
         return self._station.frame(part, name).CalcPoseInWorld(self._plant_context)
