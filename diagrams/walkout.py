@@ -45,9 +45,10 @@ import traceback
 from dataclasses import dataclass, field
 
 import numpy as np
+from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
-from pydrake.math import RigidTransform
+from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.math import SpatialVelocity
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
@@ -78,6 +79,8 @@ from ccb.systems.controllers import ControllerSystem
 from ccb.systems.kinematics import ArmKinematics
 
 FIDELITIES = ("dynamic", "kinematic")
+STARTS = ("uniform", "ready")
+READY_TRIES = 3  # ready starts drawn near one goal before another goal is drawn
 DEFAULT_PART = {"insert": "column", "screw": "leg0"}
 
 
@@ -96,6 +99,10 @@ class WalkoutConfig:
     arm_kp: float = 400.0  # [N m/rad]
     arm_kd: float = 40.0  # [N m s/rad]
     sample_tries: int = 1000  # rejection-sampling budget for one collision-free configuration
+    starts: str = "uniform"  # the start distribution: "uniform" (the paper's) or "ready"
+    ready_distance: tuple[float, float] = (0.03, 0.09)  # [m] site above its goal, along z
+    ready_position_noise: float = 0.005  # [m] standard deviation per axis
+    ready_rotation_noise: float = 0.10  # [rad] largest rotation about a random axis
 
     def validate(self) -> WalkoutConfig:
         if self.fidelity not in FIDELITIES:
@@ -108,6 +115,10 @@ class WalkoutConfig:
             raise ControllerError(f"the time step must be positive, not {self.time_step!r}")
         if self.side not in SIDES:
             raise ControllerError(f"unknown arm side {self.side!r}")
+        if self.starts not in STARTS:
+            raise ControllerError(
+                f"unknown start distribution {self.starts!r}; choose uniform or ready"
+            )
         return self
 
 
@@ -281,20 +292,50 @@ class WalkoutWorker:
         return not any(p.depth > depth for p in query.ComputePointPairPenetration())
 
     def sample(self, rng: np.random.Generator):
-        """(q_start, q_goal, X_WT): collision-free uniform start and goal, target at the goal."""
+        """(q_start, q_goal, X_WT): a collision-free goal, the target placed there, and a
+        collision-free start drawn from the configured distribution (`WalkoutConfig.starts`).
+        A ready start near a goal that allows none (IK fails, or the arm meets itself) is
+        given up after `READY_TRIES` draws for a new goal."""
+        tries = self.config.sample_tries
+        if self.config.starts == "uniform":
+            q_goal, X_WT = self._goal(rng)
+            for _ in range(tries):
+                q_start = rng.uniform(self.kinematics.q_lo, self.kinematics.q_hi)
+                if self.collision_free(q_start, X_WT):
+                    return q_start, q_goal, X_WT
+        else:
+            for _ in range(tries):
+                q_goal, X_WT = self._goal(rng)
+                for _ in range(READY_TRIES):
+                    q_start = self._ready_start(rng, q_goal)
+                    if q_start is not None and self.collision_free(q_start, X_WT):
+                        return q_start, q_goal, X_WT
+        raise ModelError(f"no collision-free {self.config.starts} start in {tries} samples")
+
+    def _goal(self, rng: np.random.Generator):
+        """(q', X_WT): a collision-free goal uniform within the joint limits, the target there."""
         kin, tries = self.kinematics, self.config.sample_tries
         for _ in range(tries):
             q_goal = rng.uniform(kin.q_lo, kin.q_hi)
             X_WT = self._target_pose(q_goal)  # the held part touches the target there
             if self.collision_free(q_goal, X_WT):
-                break
-        else:
-            raise ModelError(f"no collision-free goal configuration in {tries} samples")
-        for _ in range(tries):
-            q_start = rng.uniform(kin.q_lo, kin.q_hi)
-            if self.collision_free(q_start, X_WT):
-                return q_start, q_goal, X_WT
-        raise ModelError(f"no collision-free start configuration in {tries} samples")
+                return q_goal, X_WT
+        raise ModelError(f"no collision-free goal configuration in {tries} samples")
+
+    def _ready_start(self, rng: np.random.Generator, q_goal: np.ndarray):
+        """The start an execution gives a connect action: the supervisor's ready pose, the
+        held part's site a distance along its goal's z axis, off by a tracking error (a
+        position noise and a rotation about a random axis), solved by the supervisor's IK
+        seeded at q' (one IK branch, as the supervisor's move). None when IK fails."""
+        c = self.config
+        X_goal = self.site_pose(q_goal)
+        up = X_goal.rotation().matrix()[:, 2] * rng.uniform(*c.ready_distance)
+        axis = rng.normal(size=3)
+        angle = rng.uniform(0.0, c.ready_rotation_noise)
+        R = RotationMatrix(AngleAxis(angle, axis / np.linalg.norm(axis)))
+        p = X_goal.translation() + up + rng.normal(0.0, c.ready_position_noise, 3)
+        X_ready = RigidTransform(R.multiply(X_goal.rotation()), p)
+        return self.kinematics.solve_ik(X_ready.multiply(self.X_GF.inverse()), q_goal)
 
     def goals(self, q_start: np.ndarray, q_goal: np.ndarray) -> dict:
         """Each controller's goal: the site pose at q' with the connection's symmetry about
