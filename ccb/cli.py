@@ -35,8 +35,9 @@ def _non_negative_int(text: str) -> int:
 
 def _add_station(sub) -> None:
     p = sub.add_parser("station", help="build a station, hold still for 2 s, record it")
-    p.add_argument("--furniture", default="swivel_chair", help="swivel_chair or table")
-    p.add_argument("--seed", type=_non_negative_int, default=0)
+    # No defaults here: a flag overrides the --scenario file, whose defaults are the Scenario's.
+    p.add_argument("--furniture", help="swivel_chair (default) or table")
+    p.add_argument("--seed", type=_non_negative_int, help="default 0")
     p.add_argument("--scenario", type=Path, help="scenario YAML (flags override it)")
     p.add_argument("--duration", type=float, default=2.0, help="[s] simulated")
     p.add_argument("--record", type=Path, help="write a Meshcat HTML recording here")
@@ -69,11 +70,11 @@ def _positive_int(text: str) -> int:
 
 def _add_compose(sub) -> None:
     p = sub.add_parser("compose", help="run one composition of controllers in the station")
-    p.add_argument("--furniture", default="swivel_chair", help="swivel_chair or table")
+    p.add_argument("--furniture", help="swivel_chair (default) or table")
     p.add_argument("--action", default="insert", help="a connect action: insert or screw")
     p.add_argument("--composition", required=True, help='e.g. "pos ◁ rot" (or "pos <| rot")')
     p.add_argument("--part", help="the held part (default: column for insert, leg0 for screw)")
-    p.add_argument("--seed", type=_non_negative_int, default=0)
+    p.add_argument("--seed", type=_non_negative_int, help="default 0")
     p.add_argument("--steps", type=_positive_int, default=300, help="controller updates, at most")
     p.add_argument("--scenario", type=Path, help="scenario YAML (flags override it)")
     p.add_argument("--record", type=Path, help="write a Meshcat HTML recording here")
@@ -94,7 +95,7 @@ def _run_compose(args) -> dict:
     outcome = "met" if r["met"] else "bad progress" if r["bad_progress"] else "partial"
     potentials = ", ".join(f"{n} {v:.3g}" for n, v in r["potentials"].items())
     print(
-        f"{r['composition']} ({args.action} {r['part']} into {r['target']}, seed {args.seed}): "
+        f"{r['composition']} ({args.action} {r['part']} into {r['target']}, seed {scenario.seed}): "
         f"{outcome} after {r['updates']} updates, φ̃ {potentials}; "
         f"{r['sim_s']:.1f} s simulated in {r['wall_s']:.1f} s"
     )
@@ -114,6 +115,12 @@ def _add_estimate(sub) -> None:
     p.add_argument("--scheduler", metavar="ADDR", help="a Dask scheduler, tcp://HOST:PORT")
     p.add_argument("--method", choices=METHODS, default="walkout")
     p.add_argument("--fidelity", default="dynamic", help="dynamic (default) or kinematic")
+    p.add_argument(
+        "--starts", default="uniform", help="uniform (the paper's, default) or ready (execution's)"
+    )
+    p.add_argument(
+        "--ready-noise", type=float, default=0.02, help="[rad] per joint, for ready starts (0.02)"
+    )
     p.add_argument("--steps", type=_positive_int, default=300, help="T: updates per walkout (300)")
     p.add_argument("--furniture", help="default: swivel_chair for insert, table for screw")
     p.add_argument("--out", type=Path, help="write the table here; its checkpoint goes beside it")
@@ -135,7 +142,7 @@ def _run_estimate(args) -> dict:
         None, args.action, method=args.method, fidelity=args.fidelity, n=args.walkouts,
         seed=args.seed, steps=args.steps, workers=args.workers, scheduler=args.scheduler,
         checkpoint=checkpoint, resume=args.resume, progress=not args.quiet,
-        furniture=args.furniture,
+        furniture=args.furniture, starts=args.starts, ready_noise=args.ready_noise,
     )  # fmt: skip
     wall = time.perf_counter() - started
     if args.out:
@@ -196,6 +203,10 @@ def _add_assemble(sub) -> None:
     )  # fmt: skip
     p.add_argument("--method", choices=METHODS, default="estimates", help="composition selection")
     p.add_argument("--retry", choices=RETRIES, default="same", help="after a failed connect")
+    p.add_argument(
+        "--bump", type=float, default=0.0, metavar="RAD",
+        help="turn every arm joint by U[-RAD, RAD] as each connect starts (calibration runs)",
+    )  # fmt: skip
     p.add_argument("--record", type=Path, help="record the first trial to this Meshcat HTML")
     p.add_argument("--json", type=Path, help="write the trials and summary here")
     p.add_argument("--resume", action="store_true", help="keep the trials the results hold")
@@ -229,7 +240,7 @@ def _run_assemble(args) -> dict:
     report = run_trials(
         args.furniture, args.trials, args.seed, estimates_paths=args.estimates,
         method=args.method, retry=args.retry, record=args.record, results=results,
-        resume=args.resume, progress=not args.quiet, on_trial=line,
+        resume=args.resume, progress=not args.quiet, on_trial=line, bump=args.bump,
     )  # fmt: skip
     from ccb.stats import wilson_interval
 
@@ -282,6 +293,7 @@ def _run_bench(args) -> dict:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The `ccb` argument parser, one sub-command per verb."""
     parser = _Parser(prog="ccb", description=__doc__.splitlines()[0])
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     sub = parser.add_subparsers(dest="verb", required=True, parser_class=_Parser)
@@ -302,7 +314,10 @@ def main(argv: list[str] | None = None) -> int:
         report = args.run(args)
         if getattr(args, "json", None) and report is not None:
             report.setdefault("wall_s", time.perf_counter() - started)
-            atomic_write_json(args.json, report)
+            try:
+                atomic_write_json(args.json, report)
+            except OSError as e:
+                raise CcbError(f"cannot write {args.json}: {e.strerror or e}") from None
         return 0
     except CcbError as e:
         print(f"ccb: error: {e}", file=sys.stderr)
@@ -313,6 +328,10 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # `ccb plan table | head`: the reader left; nothing to report
         sys.stderr.close()
         return 0
+    except OSError as e:  # a file the user named cannot be read or written (--record PATH)
+        where = f" {e.filename}" if e.filename else ""
+        print(f"ccb: error: cannot access{where}: {e.strerror or e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
 
 
 if __name__ == "__main__":

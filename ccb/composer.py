@@ -26,7 +26,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from ccb.controllers import TaskStep
-from ccb.nullspace import compose, step_bounds
+from ccb.nullspace import (
+    DEFAULT_DAMPING,
+    DEFAULT_THRESHOLD,
+    _eye,
+    _levels,
+    _NonFinite,
+    _sns,
+    _solver,
+    step_bounds,
+)
 
 DEFAULT_PERIOD = 0.05  # [s] controller update period (20 Hz)
 
@@ -55,9 +64,11 @@ class Progress:
     stall: int = 0
     met: bool = False
     bad_progress: bool = False
+    faults: int = 0  # updates whose inputs or step were NaN or infinite (no step applied)
 
     @property
     def done(self) -> bool:
+        """Whether the run is over: its objectives met, or bad progress."""
         return self.met or self.bad_progress
 
 
@@ -65,26 +76,56 @@ class Composer:
     """Composes prioritised TaskSteps into bounded joint steps for one arm."""
 
     def __init__(self, q_lo, q_hi, v_max, settings: ComposerSettings | None = None):
-        self.settings = settings or ComposerSettings()
+        self.settings = s = settings or ComposerSettings()
         self.q_lo, self.q_hi = np.asarray(q_lo, float), np.asarray(q_hi, float)
         self.v_max = np.asarray(v_max, float)
         self._mid = 0.5 * (self.q_lo + self.q_hi)
         self._half = 0.5 * (self.q_hi - self.q_lo)
-        self._eye = np.eye(len(self.q_lo))
+        n = len(self.q_lo)
+        self._eye = _eye(n)  # cached, so compose recognises the centring task as J = I
+        # The constant parts of step_bounds, checked once (same floating-point operations).
+        step_bounds(self._mid, self.q_lo, self.q_hi, self.v_max, s.period, s.margin)
+        self._reach = self.v_max * s.period  # [rad] per update
+        self._neg_reach = -self._reach
+        self._lo_in = self.q_lo + s.margin  # [rad]
+        self._hi_in = self.q_hi - s.margin  # [rad]
+        self._centre_gain = -s.centering * self._half  # [rad]
+        self._solve = _solver(s.formula, DEFAULT_DAMPING, DEFAULT_THRESHOLD)
+        self._zero = np.zeros(n)
+        self._zero.flags.writeable = False
+
+    def _compose(self, steps: list[TaskStep], q: np.ndarray):
+        """The SNS-composed step [rad] (``compose`` with ``step_bounds``), or None when a
+        task or q is NaN or infinite."""
+        if not math.isfinite(q @ q):
+            return None
+        lo = np.maximum(self._neg_reach, np.minimum(0.0, self._lo_in - q))
+        hi = np.minimum(self._reach, np.maximum(0.0, self._hi_in - q))
+        tasks = [(t.J, t.dx) for t in steps]
+        if self.settings.centering > 0:
+            u = (q - self._mid) / self._half
+            tasks.append((self._eye, self._centre_gain * u**3))
+        try:
+            levels = _levels(tasks)
+        except _NonFinite:
+            return None
+        return _sns(levels, lo, hi, self._solve).dq
 
     def step(self, steps: list[TaskStep], q_cmd: np.ndarray, progress: Progress) -> np.ndarray:
-        """The joint step [rad] from the commanded q_cmd; updates `progress` in place."""
+        """The joint step [rad] from the commanded q_cmd; updates `progress` in place.
+
+        NaN or infinity never leaves: a non-finite q_cmd, task or composed step gives the
+        zero step, counted in ``progress.faults``, so the run ends on bad progress.
+        """
         s = self.settings
         phi = float(sum(t.normalized for t in steps))
         met = all(t.met for t in steps)
-        dq = np.zeros_like(q_cmd)
+        dq = self._zero
         if not met and not progress.bad_progress:
-            bounds = step_bounds(q_cmd, self.q_lo, self.q_hi, self.v_max, s.period, s.margin)
-            tasks = [(t.J, t.dx) for t in steps]
-            if s.centering > 0:
-                u = (q_cmd - self._mid) / self._half
-                tasks.append((self._eye, -s.centering * self._half * u**3))
-            dq = compose(tasks, bounds, formula=s.formula).dq
+            dq = self._compose(steps, q_cmd)
+            if dq is None or not math.isfinite(dq @ dq):
+                dq = self._zero
+                progress.faults += 1
         progress.updates += 1
         if progress.updates == 1:
             progress.phi_start = phi
@@ -92,7 +133,7 @@ class Composer:
             progress.best, progress.stall = phi, 0
         else:
             progress.stall += 1
-        stuck = progress.stall >= s.window or float(np.linalg.norm(dq)) < s.min_step
+        stuck = progress.stall >= s.window or math.sqrt(dq @ dq) < s.min_step
         progress.phi, progress.met = phi, met
         progress.bad_progress = progress.bad_progress or (not met and stuck)
-        return dq
+        return dq.copy() if dq is self._zero else dq

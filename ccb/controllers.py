@@ -72,6 +72,7 @@ class Controller:
             raise ControllerError(f"{self.kind} gain must be at most 1, not {self.gain!r}")
 
     def step(self, frame: FrameState, goal) -> TaskStep:
+        """One update: the task (J, dx), potentials and met, at `frame` towards `goal`."""
         raise NotImplementedError
 
 
@@ -89,10 +90,12 @@ class FrameGoal:
 
     @staticmethod
     def of(goal) -> FrameGoal:
+        """`goal` as a FrameGoal (a bare 4x4 pose means the exact orientation)."""
         return goal if isinstance(goal, FrameGoal) else FrameGoal(np.asarray(goal))
 
     @property
     def p(self) -> np.ndarray:
+        """The goal position [m] in the world."""
         return self.X_WG[:3, 3]
 
     def nearest(self, R_WF: np.ndarray) -> np.ndarray:
@@ -101,11 +104,26 @@ class FrameGoal:
             return self.X_WG
         R_GF = self.X_WG[:3, :3].T @ R_WF
         yaw = math.atan2(R_GF[1, 0], R_GF[0, 0])
-        if self.angles:
-            yaw = min(
-                (math.radians(a) for a in self.angles),
-                key=lambda a: abs(math.remainder(yaw - a, 2 * math.pi)),
-            )
+        if not self.angles:
+            return self._about_z(yaw)
+        best, error = 0, math.inf  # the first nearest allowed angle, as min() picks it
+        for i, a in enumerate(self._radians()):
+            e = abs(math.remainder(yaw - a, 2 * math.pi))
+            if e < error:
+                best, error = i, e
+        cache = self.__dict__.setdefault("_turned", {})  # allowed turns are fixed: reuse
+        if (X := cache.get(best)) is None:
+            X = cache[best] = self._about_z(self._radians()[best])
+            X.flags.writeable = False
+        return X
+
+    def _radians(self) -> list[float]:
+        if (r := self.__dict__.get("_rad")) is None:
+            r = self.__dict__["_rad"] = [math.radians(a) for a in self.angles]
+        return r
+
+    def _about_z(self, yaw: float) -> np.ndarray:
+        """X_WG turned by `yaw` [rad] about its z axis."""
         c, s = math.cos(yaw), math.sin(yaw)
         X = self.X_WG.copy()
         X[:3, :3] = X[:3, :3] @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -116,8 +134,9 @@ class FrameGoal:
         R_WG = self.X_WG[:3, :3]
         if self.angles == ():
             z_f, z_g = R_WF[:, 2], R_WG[:, 2]
-            axis = np.cross(z_f, z_g)
-            s, c = float(np.linalg.norm(axis)), float(z_f @ z_g)
+            (a0, a1, a2), (b0, b1, b2) = z_f.tolist(), z_g.tolist()
+            axis = np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])  # z_f × z_g
+            s, c = math.sqrt(axis @ axis), float(z_f @ z_g)
             angle = math.atan2(s, c)
             if s < 1e-12:
                 w = np.zeros(3) if c > 0 else math.pi * R_WG[:, 0]
@@ -136,9 +155,10 @@ def _capped(v: np.ndarray, cap: float) -> np.ndarray:
 def rotation_error(R_WF: np.ndarray, R_WGoal: np.ndarray) -> np.ndarray:
     """Axis times angle [rad] of R_goal R⁻¹ in the world frame: the ω that aligns F."""
     R = R_WGoal @ R_WF.T
-    cos = max(-1.0, min(1.0, (R[0, 0] + R[1, 1] + R[2, 2] - 1.0) / 2.0))
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    cos = max(-1.0, min(1.0, (r00 + r11 + r22 - 1.0) / 2.0))
     angle = math.acos(cos)
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    w = np.array([r21 - r12, r02 - r20, r10 - r01])
     if angle < 1e-9:
         return 0.5 * w
     if math.pi - angle < 1e-6:  # near π the skew part vanishes: take the axis from R + I
@@ -157,6 +177,7 @@ class PositionController(Controller):
     kind: ClassVar[str] = "pos"
 
     def step(self, frame: FrameState, goal) -> TaskStep:
+        """Move the frame's origin towards the goal position: dx [m] along e, capped."""
         e = FrameGoal.of(goal).p - frame.p_WF
         dist = math.sqrt(float(e @ e))
         dx = _capped(self.gain * e, self.max_step)
@@ -173,6 +194,7 @@ class RotationController(Controller):
     kind: ClassVar[str] = "rot"
 
     def step(self, frame: FrameState, goal) -> TaskStep:
+        """Turn the frame towards the goal orientation: dx [rad] along the angle-axis error."""
         w, J = FrameGoal.of(goal).rotation_task(frame.R_WF, frame.J_WF[:3])
         angle = math.sqrt(float(w @ w))  # = 2 arccos(|q·q_goal|)
         dx = _capped(self.gain * w, self.max_step)
@@ -191,6 +213,7 @@ class PoseController(Controller):
     kind: ClassVar[str] = "pose"
 
     def step(self, frame: FrameState, goal) -> TaskStep:
+        """Both: the 6D step [ω; v] towards the goal pose, each part capped."""
         goal = FrameGoal.of(goal)
         w, J_w = goal.rotation_task(frame.R_WF, frame.J_WF[:3])
         e = goal.p - frame.p_WF
@@ -220,10 +243,12 @@ class ScrewController(Controller):
     goal_type: ClassVar[str] = "joint"
 
     def step(self, frame: FrameState, goal) -> TaskStep:
+        """Turn the wrist roll towards its goal angle [rad], capped at max_step."""
         e = float(goal) - float(frame.q[self.joint])
         J = np.zeros((1, frame.q.shape[0]))
         J[0, self.joint] = 1.0
-        dx = np.array([max(-self.max_step, min(self.max_step, self.gain * e))])
+        ask = self.gain * e  # a NaN or infinite error stays non-finite: the composer's fault
+        dx = np.array([max(-self.max_step, min(self.max_step, ask)) if math.isfinite(ask) else ask])
         n = (e / self.tolerance) ** 2
         return TaskStep(J, dx, 0.5 * e * e, n, abs(e) <= self.tolerance)
 
@@ -251,6 +276,7 @@ class JointController(Controller):
     goal_size: ClassVar[int] = 7
 
     def step(self, frame: FrameState, goal) -> TaskStep:
+        """Move every joint towards the goal configuration [rad], the largest step capped."""
         e = np.asarray(goal, dtype=float) - frame.q
         worst = float(np.abs(e).max())
         dx = self.gain * e

@@ -141,10 +141,12 @@ class Estimate:
 
     @property
     def composition(self) -> Composition:
+        """The composition this estimate is of, rebuilt from ``priority``."""
         return Composition(self.priority)
 
     @property
     def met_fraction(self) -> float:
+        """The fraction of the n walkouts that met the objectives, met / n."""
         return self.met / self.n
 
     @classmethod
@@ -177,6 +179,7 @@ class Estimate:
         )
 
     def to_dict(self) -> dict[str, Any]:
+        """Plain JSON data: every field, with its tuples as lists."""
         d = {f.name: getattr(self, f.name) for f in fields(self)}
         return {
             **d,
@@ -228,6 +231,7 @@ _TABLE_KEYS = (
     "basis_hash",
     "version",
     "estimates",
+    "starts",
 )
 
 
@@ -246,11 +250,12 @@ class EstimateTable:
     basis_hash: str
     version: str = __version__
     walkouts_per_composition: int = 0
+    starts: str = "uniform"  # the walkouts' start distribution: "uniform" or "ready"
     _ranked: tuple[Estimate, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "estimates", tuple(self.estimates))
-        for key in ("action", "method", "fidelity", "basis_hash", "version"):
+        for key in ("action", "method", "fidelity", "basis_hash", "version", "starts"):
             if not isinstance(getattr(self, key), str) or not getattr(self, key):
                 raise EstimatesError(f"the table's '{key}' must be non-empty text.")
         for key in ("steps", "seed", "walkouts_per_composition"):
@@ -263,11 +268,14 @@ class EstimateTable:
         labels = Counter(e.label for e in self.estimates)
         if max(labels.values()) > 1:
             raise EstimatesError(f"the table repeats composition '{labels.most_common(1)[0][0]}'.")
-        ranked = sorted(self.estimates, key=lambda e: (-e.p_hat, -e.met_fraction, e.label))
+        ranked = sorted(
+            self.estimates, key=lambda e: (-e.p_hat, -e.met_fraction, e.mean_updates, e.label)
+        )
         object.__setattr__(self, "_ranked", tuple(ranked))
 
     def best(self, action: str | None = None) -> Estimate:
-        """The estimate of highest p̂ (ties: higher met fraction, then label): a lookup."""
+        """The estimate of highest p̂ (ties: higher met fraction, then fewer mean updates,
+        then label): a lookup."""
         if action is not None and action != self.action:
             raise EstimatesError(f"these estimates are for '{self.action}', not '{action}'.")
         return self._ranked[0]
@@ -287,6 +295,7 @@ class EstimateTable:
         fidelity: str,
         steps: int,
         seed: int,
+        starts: str = "uniform",
     ) -> EstimateTable:
         """Group ``results`` by composition over ``basis.action_space(action)``; every
         composition needs walkouts, and a walkout of any other composition is refused."""
@@ -299,16 +308,19 @@ class EstimateTable:
         estimates = tuple(Estimate.from_results(space[k], v) for k, v in groups.items())
         n = max(e.n for e in estimates)
         return cls(
-            action, method, fidelity, steps, seed, estimates, basis.hash, walkouts_per_composition=n
-        )
+            action, method, fidelity, steps, seed, estimates, basis.hash,
+            walkouts_per_composition=n, starts=starts,
+        )  # fmt: skip
 
     # ---- files --------------------------------------------------------------------------
 
     def to_dict(self) -> dict[str, Any]:
+        """Plain JSON data, the estimates as their own dicts: the inverse of :meth:`from_dict`."""
         d = {key: getattr(self, key) for key in _TABLE_KEYS}
         return {**d, "estimates": [e.to_dict() for e in self.estimates]}
 
     def to_json(self) -> str:
+        """The table as indented JSON text ending in a newline; NaN and infinities are refused."""
         return json.dumps(self.to_dict(), indent=2, ensure_ascii=False, allow_nan=False) + "\n"
 
     def save(self, path: str | os.PathLike[str]) -> Path:
@@ -323,7 +335,7 @@ class EstimateTable:
     @classmethod
     def from_dict(cls, data: Any) -> EstimateTable:
         """Parse the JSON data of :meth:`to_dict`, strictly (no missing or unknown keys)."""
-        _keys(data, "the estimates file", _TABLE_KEYS)
+        _keys(data, "the estimates file", _TABLE_KEYS, optional=("starts",))  # 0.1 lacks it
         if not isinstance(data["estimates"], list):
             raise EstimatesError("'estimates' must be a list.")
         names = [f.name for f in fields(Estimate)]
@@ -359,7 +371,11 @@ class EstimateTable:
         except (OSError, UnicodeDecodeError) as e:
             raise EstimatesError(f"estimates file {path} cannot be read: {e}.") from None
         if isinstance(data, dict) and isinstance(data.get("version"), str):
-            if _major_minor(data["version"]) != _major_minor(__version__):
+            try:
+                written = _major_minor(data["version"])
+            except EstimatesError as e:
+                raise EstimatesError(f"estimates file {path}: {e}") from None
+            if written != _major_minor(__version__):
                 raise EstimatesError(
                     f"estimates file {path} was written by ccb {data['version']}; this is ccb "
                     f"{__version__}, which reads only {'.'.join(__version__.split('.')[:2])}.x "
@@ -395,6 +411,7 @@ class EstimateTable:
             "steps": self.steps,
             "seed": self.seed,
             "walkouts_per_composition": self.walkouts_per_composition,
+            "starts": self.starts,
             "seconds": math.fsum(e.seconds for e in self.estimates),
             "estimates": [e.to_dict() for e in self._ranked],
         }
@@ -447,6 +464,8 @@ def read_jsonl(path: str | os.PathLike[str]) -> list[WalkoutResult]:
 
 
 def walkout_from_record(record: dict, path) -> WalkoutResult:
+    """One checkpointed walkout from its JSON record; EstimatesError naming the checkpoint
+    ``path`` if the record is corrupt."""
     try:
         return WalkoutResult.from_dict(record)
     except EstimatesError as e:
@@ -508,11 +527,14 @@ def _major_minor(version: str) -> tuple[int, int]:
     return int(m[1]), int(m[2])
 
 
-def default_estimates_path(action: str) -> Path:
-    """The shipped estimates of `action` (package data), which may not exist."""
+def default_estimates_path(action: str, starts: str = "ready") -> Path:
+    """The shipped estimates of `action` (package data), which may not exist: walkouts from
+    `ready` starts (what the assembly selects with), or from the paper's `uniform` starts
+    (Tables I and II)."""
     from importlib.resources import files
 
-    return Path(str(files("ccb") / "data" / f"estimates_{action}.json"))
+    suffix = "" if starts == "uniform" else f"_{starts}"
+    return Path(str(files("ccb") / "data" / f"estimates_{action}{suffix}.json"))
 
 
 def load_estimates(
@@ -521,9 +543,15 @@ def load_estimates(
     """Estimate tables for `actions`: from `paths` (one table per file, any action), else the
     shipped defaults. Each is checked against `basis`; a missing one is an EstimatesError."""
     tables: dict[str, EstimateTable] = {}
+    sources: dict[str, str | os.PathLike] = {}
     for path in paths:
         table = EstimateTable.load(path, basis=basis)
-        tables[table.action] = table
+        if table.action in tables:  # which one would win is not for us to guess
+            raise EstimatesError(
+                f"estimates files {sources[table.action]} and {path} are both for "
+                f"'{table.action}': give one table per action."
+            )
+        tables[table.action], sources[table.action] = table, path
     for action in actions:
         if action not in tables:
             path = default_estimates_path(action)

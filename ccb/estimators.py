@@ -177,3 +177,48 @@ def _first_difference(a: Any, b: Any, key: str = "") -> tuple[str, Any, Any] | N
                 return d
         return None
     return None if a == b else (key, a, b)
+
+
+def probe_scheduler(address: str, timeout: float = 5.0) -> None:
+    """Raise ExecutionError unless a Dask scheduler answers at ``address`` within ``timeout``.
+
+    ``distributed.Client(address, timeout=...)`` honours its timeout when nothing listens, but
+    waits forever on a peer that accepts the connection and never answers (another service on
+    that port, a stopped process). This asks the scheduler for its identity under a hard
+    deadline. Addresses that do not parse, and a missing ``distributed``, are left to the
+    runner, which reports them."""
+    import asyncio
+
+    from ccb.errors import ExecutionError
+
+    try:
+        from distributed.comm import connect, parse_address
+        from distributed.comm.addressing import parse_host_port
+
+        scheme, location = parse_address(address)
+        if scheme in ("tcp", "tls"):
+            parse_host_port(location)
+    except (ImportError, ValueError, TypeError):
+        return
+
+    async def identity():
+        comm = await connect(address, timeout=timeout)
+        try:
+            await comm.write({"op": "identity"})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    try:
+        reply = asyncio.run(asyncio.wait_for(identity(), timeout))
+    except (OSError, TimeoutError) as e:
+        why = "OSError" if isinstance(e, OSError) else "something listens there but does not answer"
+        raise ExecutionError(
+            f"cannot reach the Dask scheduler at {address!r} within {timeout:g} s ({why})."
+        ) from None
+    except Exception as e:  # a peer that answers with something else than Dask's protocol
+        raise ExecutionError(
+            f"{address!r} does not answer as a Dask scheduler ({type(e).__name__})."
+        ) from None
+    if not (isinstance(reply, dict) and reply.get("type") == "Scheduler"):
+        raise ExecutionError(f"{address!r} answers, but not as a Dask scheduler.")

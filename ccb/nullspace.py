@@ -37,7 +37,12 @@ row-space basis comes from a column-pivoted QR (LAPACK geqp3, backward stable an
 revealing, ~2.5x cheaper here than an SVD); commands come from the eigen-decomposition of the
 small Gram matrix JJᵀ (σ² = its eigenvalues), whose squared conditioning is harmless for a
 damped command. Singular values below ``RANK_RCOND ‖J‖_F`` count as zero in projectors and
-below ``COMMAND_RCOND ‖J‖_F`` in commands (above the Gram matrix's rounding).
+below ``COMMAND_RCOND ‖J‖_F`` in commands (above the Gram matrix's rounding). Shortcuts that
+keep these results (up to rounding): an identity task (J = I, e.g. the composer's
+joint-centring task) needs no decomposition, since J W and J N are projectors and so their
+own pseudo-inverses; SNS reuses every solve it already made (the solve of the first L tasks
+is a prefix of the solve of all of them, for the same saturated joints), and its per-joint
+tests run on Python floats, cheaper than numpy calls for n ~ 7.
 
 Joint limits: Saturation in the Null Space (SNS; Flacco, De Luca, Khatib, ICRA 2012 and
 IEEE T-RO 2015), adapted to the recursive projection. :func:`step_bounds` turns position
@@ -205,16 +210,21 @@ def compose(
     without, it is the plain composition. ``damping`` and ``threshold`` are λ_max and ε of
     :func:`damped_pinv`. Raises :class:`ControllerError` on malformed or non-finite input.
     """
-    if formula not in FORMULAS:
-        raise ControllerError(f"Unknown formula {formula!r}; use one of {', '.join(FORMULAS)}.")
-    _check_damping(damping, threshold)
     levels = _levels(tasks)
-    solve = _Solver(formula == "projection", damping * damping, threshold * threshold)
+    solve = _solver(formula, damping, threshold)
     if bounds is None:
         dq, _ = solve(levels, None, None)
         return ComposedStep(dq, (), (1.0,) * len(levels))
     lo, hi = _bounds(bounds, levels[0][0].shape[1])
     return _sns(levels, lo, hi, solve)
+
+
+def _solver(formula: str, damping: float, threshold: float) -> _Solver:
+    """The checked, reusable solver of :func:`compose` (the Composer keeps one)."""
+    if formula not in FORMULAS:
+        raise ControllerError(f"Unknown formula {formula!r}; use one of {', '.join(FORMULAS)}.")
+    _check_damping(damping, threshold)
+    return _Solver(formula == "projection", damping * damping, threshold * threshold)
 
 
 def pointwise_prediction(
@@ -265,40 +275,81 @@ def pointwise_prediction(
 class _Solver:
     """The composition on a set of free joints; saturated joints stay at ``fixed``."""
 
-    __slots__ = ("projection", "lam2", "eps2")
+    __slots__ = ("projection", "lam2", "eps2", "eye_d")
 
     def __init__(self, projection: bool, lam2: float, eps2: float) -> None:
         self.projection, self.lam2, self.eps2 = projection, lam2, eps2
+        # An identity task's A = J W (or J N) is a projector, whose singular values are 1 or
+        # 0, so A⁺ = A / d with d = 1 + λ(1)² (what _dls gives; no eigen-decomposition).
+        self.eye_d = 1.0 + (lam2 * (1.0 - 1.0 / eps2) if 1.0 < eps2 and lam2 > 0.0 else 0.0)
 
-    def __call__(self, levels, free, fixed):
+    def __call__(self, levels, free, fixed, prefixes=None):
         """Return the step with every task at scale 1, and what :func:`_direction` needs.
 
         ``free`` (bool, n) marks the joints still free and ``fixed`` holds the steps of the
-        saturated ones; both None means no joint is saturated (the fast path).
+        saturated ones; both None means no joint is saturated (the fast path). A list
+        ``prefixes`` receives the same pair for every prefix ``levels[:k + 1]``.
         """
         projection, lam2, eps2 = self.projection, self.lam2, self.eps2
         last = len(levels) - 1
-        P = None if free is None else np.diag(free.astype(float))  # N_0 = W
+        W = None if free is None else free.astype(float)
+        P = None if W is None else np.diag(W)  # N_0 = W
         dq = fixed
-        for k, (J, dx, tol, tol2) in enumerate(levels):
-            if projection:
-                # Δq_k = (J_k W)⁺ (dx_k - J_k Δq_sat), added as N_1..k-1 Δq_k.
-                A = J if free is None else J * free
-                U, d = _dls(A, tol2, lam2, eps2)
-                step = _apply(A, U, d, dx if fixed is None else dx - J @ fixed)
-                if k:
-                    step = P @ step
+        for k, (J, dx, tol, tol2, eye) in enumerate(levels):
+            if eye:
+                # J = I: (I W)⁺ = W, (I N)⁺ = N, and J Δq = Δq; N_1..k becomes 0.
+                U, d = _EYE_TASK, self.eye_d
+                if projection:
+                    A = W
+                    step = _apply(A, U, d, dx if fixed is None else dx - fixed)
+                    if k:
+                        step = P @ step
+                else:
+                    A = P
+                    step = _apply(A, U, d, dx if dq is None else dx - dq)
             else:
-                # Δq_k = Δq_k-1 + (J_k N_1..k-1)⁺ (dx_k - J_k Δq_k-1).
-                A = J if P is None else J @ P
-                U, d = _dls(A, tol2, lam2, eps2)
-                step = _apply(A, U, d, dx if dq is None else dx - J @ dq)
+                if projection:
+                    # Δq_k = (J_k W)⁺ (dx_k - J_k Δq_sat), added as N_1..k-1 Δq_k.
+                    A = J if W is None else J * W
+                    x = dx if fixed is None else dx - J @ fixed
+                else:
+                    # Δq_k = Δq_k-1 + (J_k N_1..k-1)⁺ (dx_k - J_k Δq_k-1). J diag(W) = J W.
+                    A = J if P is None else (J * W if k == 0 else J @ P)
+                    x = dx if dq is None else dx - J @ dq
+                if A.shape[0] == 1:
+                    U, d = _dls(A, tol2, lam2, eps2)
+                    step = A[0] * (x[0] / d)
+                else:  # _dls and _apply, inlined for the hot loop
+                    d, U, info = _syev(A @ A.T)
+                    if info:
+                        raise ControllerError(
+                            "The eigen-decomposition of a task Gram matrix failed."
+                        )
+                    wmin = d[0]  # ascending
+                    if not (wmin > tol2 and (wmin >= eps2 or lam2 == 0.0)):
+                        if lam2 > 0.0 and eps2 > 0.0:
+                            d = d + lam2 * np.maximum(0.0, 1.0 - d / eps2)
+                        d = np.where(d > tol2, d, np.inf)
+                    step = (U @ ((x @ U) / d)) @ A
+                if projection and k:
+                    step = P @ step
             dq = step if dq is None else dq + step
-            if k == last:
-                return dq, (A, U, d, P if projection and k else None, dx)
-            # N_1..k from J_k N_1..k-1, which is A except for projection's k >= 1.
-            P = _shrink(P, J @ P if projection and k else A, tol)
+            if prefixes is not None or k == last:
+                tail = (A, U, d, P if projection and k else None, dx)
+                if k == last:
+                    if prefixes is not None:
+                        prefixes.append((dq, tail))
+                    return dq, tail
+                prefixes.append((dq, tail))
+            if eye:
+                P = np.zeros((J.shape[1], J.shape[1]))
+            else:
+                # N_1..k from J_k N_1..k-1, which is A except for projection's k >= 1.
+                P = _shrink(P, J @ P if projection and k else A, tol)
         raise AssertionError("unreachable")
+
+
+_EYE_TASK = object()  # the U of an identity task's factors: A⁺ = A / d (see _Solver)
 
 
 def _direction(tail) -> np.ndarray:
@@ -311,102 +362,197 @@ def _direction(tail) -> np.ndarray:
 def _sns(levels, lo, hi, solve) -> ComposedStep:
     """Saturation in the null space: see the module docstring."""
     K = len(levels)
-    first = solve(levels, None, None)
-    if (first[0] - hi).max() <= 0.0 and (lo - first[0]).max() <= 0.0:  # the fast path
+    solve = _Memo(solve)
+    first = solve(levels, None, None, ())
+    lo_l, hi_l = lo.tolist(), hi.tolist()
+    fits = True  # within bounds; Python floats are cheaper than numpy calls for n ~ 7
+    for d, low, high in zip(first[0].tolist(), lo_l, hi_l, strict=True):
+        if d > high or d < low:
+            fits = False
+            break
+    if fits:  # the fast path
         return ComposedStep(first[0], (), (1.0,) * K)
+    ranks = _Ranks(levels)
     for L in range(K, 0, -1):
-        found = _saturate(levels[:L], lo, hi, solve, first if L == K else None)
+        found = _saturate(levels[:L], lo, hi, solve, ranks, (lo_l, hi_l))
         if found is not None:
             dq, saturated, scale = found
             scales = (1.0,) * (L - 1) + (scale,) + (0.0,) * (K - L)
-            return ComposedStep(np.clip(dq, lo, hi), saturated, scales)
+            return ComposedStep(np.minimum(np.maximum(dq, lo), hi), saturated, scales)
     return ComposedStep(np.zeros(lo.shape[0]), (), (0.0,) * K)
 
 
-def _saturate(levels, lo, hi, solve, first=None):
+def _saturate(levels, lo, hi, solve, ranks=None, bounds=None):
     """SNS with the last of ``levels`` as the task to scale: ``(dq, saturated, scale)``.
 
-    ``first`` is the unsaturated solve if known. Prefers the largest scale > 0 that keeps
-    the last task's direction; if there is none, the fitting step with the smallest residual
-    of the last task, whose scale is then the share of the target it achieves,
-    ``(J Δq · dx) / ‖dx‖²``. Returns None when no step fits and keeps the tasks above.
+    ``solve`` is a :class:`_Memo` and ``ranks`` the :class:`_Ranks` of ``levels``' prefixes,
+    both shared between calls; ``bounds`` is (lo, hi) as lists, if known. Prefers the
+    largest scale > 0 that keeps the last task's direction; if there is none, the fitting
+    step with the smallest residual of the last task, whose scale is then the share of the
+    target it achieves, ``(J Δq · dx) / ‖dx‖²``. Returns None when no step fits and keeps
+    the tasks above.
+
+    The per-joint tests run on Python floats: for n ~ 7 that is cheaper than numpy calls,
+    with the same IEEE operations.
     """
     n = lo.shape[0]
     J_last, dx_last = levels[-1][0], levels[-1][1]
-    free = fixed = ranks = scaled = fallback = None
+    dx2 = max(float(dx_last @ dx_last), _TINY * _TINY)
+    lo_l, hi_l = bounds or (lo.tolist(), hi.tolist())
+    free = fixed = scaled = fallback = rank_all = rank_higher = None
+    free_l = [True] * n
     saturated: list[int] = []
+    key: tuple = ()  # the saturated joints with their fixed steps, sorted
     exact = True  # the free joints can still meet every task exactly
     while True:
-        dq, tail = first or solve(levels, free, fixed)
-        first = None
-        over, under = dq - hi, lo - dq
-        excess = np.maximum(over, under)
-        if excess.max() <= _FEASIBLE:
+        dq, tail = solve(levels, free, fixed, key)
+        dq_l = dq.tolist()
+        # The largest excess over the bounds and its first joint (np.argmax's choice).
+        worst, j_worst = -math.inf, 0
+        for i in range(n):
+            over, under = dq_l[i] - hi_l[i], lo_l[i] - dq_l[i]
+            e = over if over >= under else under
+            if e > worst:
+                worst, j_worst = e, i
+        if worst <= _FEASIBLE:
             if exact:
                 return dq, tuple(saturated), 1.0
-            fallback = _fitter(fallback, dq, saturated, J_last, dx_last)
+            fallback = _fitter(fallback, dq, saturated, J_last, dx_last, dx2)
             break
         b = _direction(tail)
-        scale, j = _max_scale(dq - b, b, lo, hi, free)
+        scale, j = _max_scale(dq_l, b.tolist(), lo_l, hi_l, free_l)
         if scale > 0.0 and exact:
             if scaled is None or scale > scaled[2]:
                 scaled = (dq - (1.0 - scale) * b, tuple(saturated), scale)
         elif scale >= 0.0:
-            fallback = _fitter(fallback, dq - (1.0 - scale) * b, saturated, J_last, dx_last)
+            fallback = _fitter(fallback, dq - (1.0 - scale) * b, saturated, J_last, dx_last, dx2)
         if j < 0:  # no critical joint along the scale: take the largest overshoot
-            j = int(np.argmax(excess))
+            j = j_worst
         if len(saturated) + 1 >= n:
             break
-        if ranks is None:
-            ranks = (_rank(levels, None), _rank(levels[:-1], None))
+        if rank_all is None:
+            ranks = ranks or _Ranks(levels)
+            rank_all, rank_higher = ranks.get(len(levels)), ranks.get(len(levels) - 1)
         pinned = np.ones(n, dtype=bool) if free is None else free.copy()
         pinned[j] = False
-        if exact and _rank(levels, pinned) < ranks[0]:
+        left = n - len(saturated) - 1  # free joints once j is pinned: a rank bound
+        if exact and (left < rank_all(None) or rank_all(pinned) < rank_all(None)):
             exact = False  # from here on the last task is met in least squares only
-        if not exact and _rank(levels[:-1], pinned) < ranks[1]:
+            if scaled is not None:
+                break  # no later pass can record a scale, and a scale beats a fallback
+        if not exact and (left < rank_higher(None) or rank_higher(pinned) < rank_higher(None)):
             break  # saturating j would distort a higher task
         fixed = np.zeros(n) if fixed is None else fixed.copy()
-        fixed[j] = hi[j] if over[j] > 0 else lo[j]
+        fixed[j] = hi_l[j] if dq_l[j] - hi_l[j] > 0 else lo_l[j]
+        key = tuple(sorted(key + ((j, fixed[j]),)))
         free = pinned
+        free_l[j] = False
         saturated.append(j)
     if scaled is not None:
         return scaled
     return None if fallback is None else fallback[1:]
 
 
-def _fitter(best, dq, saturated, J, dx):
-    """The better of ``best`` and ``dq`` by the residual of task (J, dx), with its share."""
-    r = J @ dq - dx
+def _fitter(best, dq, saturated, J, dx, dx2):
+    """The better of ``best`` and ``dq`` by the residual of task (J, dx), with its share;
+    ``dx2`` is max(‖dx‖², tiny²)."""
+    Jdq = J @ dq
+    r = Jdq - dx
     residual = float(r @ r)
     if best is not None and best[0] <= residual:
         return best
-    share = float((J @ dq) @ dx) / max(float(dx @ dx), _TINY * _TINY)
+    share = float(Jdq @ dx) / dx2
     return residual, dq, tuple(saturated), min(1.0, max(0.0, share))
 
 
 def _max_scale(a, b, lo, hi, free) -> tuple[float, int]:
-    """Largest s in [0, 1] with lo <= a + s b <= hi on the free joints, and the joint that
-    limits it (the most critical one, -1 if none); (-1, -1) if a itself is out of bounds."""
-    if np.any(a > hi + _FEASIBLE) or np.any(a < lo - _FEASIBLE):
-        return -1.0, -1
-    moving = np.abs(b) > _TINY
-    if free is not None:
-        moving &= free
-    room = np.where(b > 0, hi - a, lo - a)
-    ratio = np.divide(room, b, out=np.full(b.shape, np.inf), where=moving)
-    j = int(np.argmin(ratio))
-    if ratio[j] >= 1.0:
+    """Largest s in [0, 1] with lo <= a - b + s b <= hi on the free joints, and the joint
+    that limits it (the most critical one, the first if tied; -1 if none); (-1, -1) if
+    a - b itself is out of bounds. Arguments are lists of floats (``a`` the full step)."""
+    a = [x - y for x, y in zip(a, b, strict=True)]
+    for x, low, high in zip(a, lo, hi, strict=True):
+        if x > high + _FEASIBLE or x < low - _FEASIBLE:
+            return -1.0, -1
+    best, j = math.inf, -1
+    for i, (x, y, low, high, f) in enumerate(zip(a, b, lo, hi, free, strict=True)):
+        if f and abs(y) > _TINY:
+            ratio = ((high - x) if y > 0 else (low - x)) / y
+            if ratio < best:
+                best, j = ratio, i
+    if j < 0 or best >= 1.0:
         return 1.0, -1
-    return max(0.0, float(ratio[j])), j
+    return max(0.0, best), j
 
 
-def _rank(levels, free) -> int:
-    """Rank of the augmented Jacobian restricted to the free joints."""
-    if not levels:
-        return 0
-    J = np.vstack([J for J, *_ in levels])
-    qr, _ = _pivoted_qr(J if free is None else J * free)
-    return int(np.count_nonzero(np.abs(qr.diagonal()) > RANK_RCOND * _norm(J)))
+class _Memo:
+    """A :class:`_Solver` that remembers, per set of saturated joints and their fixed steps
+    (``key``), the solve of every prefix of the longest levels it was given: the solve of
+    ``levels[:L]`` is the first L levels of the solve of ``levels``, so SNS on fewer tasks
+    reuses the passes it shares with SNS on more."""
+
+    __slots__ = ("solve", "memo")
+
+    def __init__(self, solve: _Solver) -> None:
+        self.solve, self.memo = solve, {}
+
+    def __call__(self, levels, free, fixed, key):
+        L = len(levels)
+        hit = self.memo.get(key)
+        if hit is not None and len(hit) >= L:
+            return hit[L - 1]
+        prefixes: list = []
+        out = self.solve(levels, free, fixed, prefixes)
+        self.memo[key] = prefixes
+        return out
+
+
+class _Ranks:
+    """The :class:`_Rank` of every prefix of some levels, each made on first use."""
+
+    __slots__ = ("levels", "made")
+
+    def __init__(self, levels) -> None:
+        self.levels, self.made = levels, {}
+
+    def get(self, L: int) -> _Rank:
+        if (rank := self.made.get(L)) is None:
+            rank = self.made[L] = _Rank(self.levels[:L])
+        return rank
+
+
+class _Rank:
+    """Ranks of one augmented Jacobian restricted to sets of free joints, stacked lazily
+    once; the rank with every joint free is memoised.
+
+    With an identity task among the levels the rank is the number of free joints: the
+    identity's rows give every free column a unit singular value and a pinned column is 0.
+    """
+
+    __slots__ = ("levels", "J", "tol", "eye", "full")
+
+    def __init__(self, levels) -> None:
+        self.levels = levels
+        self.eye = any(level[4] for level in levels)
+        self.J = self.full = None
+
+    def __call__(self, free) -> int:
+        if free is None and self.full is not None:
+            return self.full
+        levels = self.levels
+        if not levels:
+            rank = 0
+        elif self.eye:
+            rank = int(free.sum()) if free is not None else levels[0][0].shape[1]
+        else:
+            if self.J is None:
+                J = self.J = levels[0][0] if len(levels) == 1 else np.vstack([v[0] for v in levels])
+                self.tol = RANK_RCOND * _norm(J)
+            qr, _ = _pivoted_qr(self.J if free is None else self.J * free)
+            tol = self.tol
+            rank = sum(1 for r in qr.diagonal().tolist() if abs(r) > tol)
+        if free is None:
+            self.full = rank
+        return rank
 
 
 # --- small linear algebra ----------------------------------------------------------------
@@ -437,9 +583,14 @@ def _dls(J: np.ndarray, tol2: float, lam2: float, eps2: float):
 
 
 def _apply(J: np.ndarray, U, d, x: np.ndarray) -> np.ndarray:
-    """``J⁺ x`` from the factors of :func:`_dls`."""
+    """``J⁺ x`` from the factors of :func:`_dls` (or of an identity task, see _Solver)."""
     if U is None:
         return J[0] * (x[0] / d)
+    if U is _EYE_TASK:  # J: None (identity), a 0/1 mask W, or a projector N
+        if J is None:
+            return x / d  # a new array even for d = 1: never alias the caller's dx
+        y = x * J if J.ndim == 1 else J @ x
+        return y if d == 1.0 else y / d
     return (U @ ((x @ U) / d)) @ J
 
 
@@ -495,8 +646,8 @@ def _norm(J: np.ndarray) -> float:
 # --- input checks ------------------------------------------------------------------------
 
 
-def _levels(tasks) -> list[tuple[np.ndarray, np.ndarray, float, float]]:
-    """Normalise tasks to ``(J, dx, projector tol, command tol²)``, checking them."""
+def _levels(tasks) -> list[tuple[np.ndarray, np.ndarray, float, float, bool]]:
+    """Normalise tasks to ``(J, dx, projector tol, command tol², J is I)``, checking them."""
     levels = []
     n = None
     for k, task in enumerate(tasks):
@@ -520,11 +671,17 @@ def _levels(tasks) -> list[tuple[np.ndarray, np.ndarray, float, float]]:
             )
         norm2 = float(np.vdot(J, J))
         if not math.isfinite(norm2 + np.vdot(dx, dx)):
-            raise ControllerError(f"Task {k} has a NaN or infinite Jacobian or step.")
-        levels.append((J, dx, RANK_RCOND * math.sqrt(norm2), COMMAND_RCOND**2 * norm2))
+            raise _NonFinite(f"Task {k} has a NaN or infinite Jacobian or step.")
+        # J = I exactly iff square with trace n and ‖J‖_F² = n (Cauchy-Schwarz).
+        eye = m == n and (J is _EYES.get(n) or (norm2 == n and float(J.trace()) == n))
+        levels.append((J, dx, RANK_RCOND * math.sqrt(norm2), COMMAND_RCOND**2 * norm2, eye))
     if not levels:
         raise ControllerError("Composing needs at least one task.")
     return levels
+
+
+class _NonFinite(ControllerError):
+    """A task with a NaN or infinite Jacobian or step (the Composer turns it into no step)."""
 
 
 def _bounds(bounds, n: int) -> tuple[np.ndarray, np.ndarray]:

@@ -163,7 +163,10 @@ def plan_pddl(domain: str, problem: str, heuristic: str = "hff", search: str = "
             # plans the search returns) would follow Python's string hashing; sort it.
             task.operators.sort(key=lambda op: op.name)
         except (Exception, SystemExit) as exc:  # pyperplan raises many kinds, or exits
-            detail = re.sub(r"^error:?\s*", "", str(exc).strip(" '\"!."), flags=re.IGNORECASE)
+            # Some errors carry (message, parser state): the state's repr runs to kilobytes.
+            text = exc.args[0] if len(exc.args) > 1 and isinstance(exc.args[0], str) else exc
+            detail = re.sub(r"^error:?\s*", "", str(text).strip(" '\"!."), flags=re.IGNORECASE)
+            detail = detail.splitlines()[0][:200] if detail else detail
             if isinstance(exc, StopIteration):
                 detail = "the input ended early"
             raise PlanningError(
@@ -234,7 +237,7 @@ def load_goal_scene(path: str | Path) -> dict[str, np.ndarray]:
     """
     try:
         data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError) as exc:
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
         raise PlanningError(f"Cannot read the goal scene {str(path)!r}: {exc}.") from exc
     where = f"The goal scene {str(path)!r}"
     if not isinstance(data, dict) or not isinstance(data.get("furniture"), str):

@@ -26,7 +26,7 @@ from ccb.composer import ComposerSettings
 from ccb.composition import Composition
 from ccb.diagrams.scenario import Scenario
 from ccb.diagrams.station import StationDiagram, build_station
-from ccb.errors import EstimatesError, ExecutionError
+from ccb.errors import CcbError, EstimatesError, ExecutionError
 from ccb.models.baxter import NEUTRAL_ARM_Q, arm_joint_names
 from ccb.pddl import plan as pddl_plan
 from ccb.systems.composition import NullspaceComposition
@@ -51,8 +51,10 @@ def build_assembly_diagram(
     basis=None,
     settings: SupervisorSettings | None = None,
     meshcat=None,
+    selector=None,
 ) -> AssemblyDiagram:
-    """The assembly of `plan` with `ranked[action]` = [(composition, p̂), ...] best first."""
+    """The assembly of `plan` with `ranked[action]` = [(composition, p̂), ...] best first;
+    with an online `selector` (`OnlineSelector`), every composition of `ranked` gets a slot."""
     basis = basis or default_basis()
     settings = settings or SupervisorSettings()
     builder = DiagramBuilder()
@@ -60,6 +62,8 @@ def build_assembly_diagram(
     kinematics = ArmKinematics("right")
     used = [JOINT, POSE]
     attempts = settings.max_connect_attempts if settings.retry == "next" else 1
+    if selector is not None:  # any composition may come first
+        attempts = max(len(options) for options in ranked.values())
     for options in ranked.values():
         for composition, _ in options[:attempts]:
             if composition not in used:
@@ -77,6 +81,7 @@ def build_assembly_diagram(
             kinematics,
             settings,
             switch_indices=[port.get_index() for port in switch_ports],
+            selector=selector,
         )  # fmt: skip
     )
     arm_state = station.GetOutputPort("right_arm_state")
@@ -119,37 +124,83 @@ def build_assembly_diagram(
     return diagram
 
 
-def rank_compositions(basis, plan, estimates=None) -> tuple[dict, float]:
+def rank_compositions(basis, plan, estimates=None) -> tuple[dict, dict]:
     """For every connect action of the plan, its compositions best first with p̂ (a lookup).
 
-    Returns (ranked, selection seconds). Without estimates for an action, the basis order.
+    Returns (ranked, {action: selection seconds}).
     """
-    started = time.perf_counter()
-    ranked = {}
-    for action in {a.name for a in plan.actions}:
+    ranked, seconds = {}, {}
+    for action in sorted({a.name for a in plan.actions}):
         if action not in basis.connect_actions:
             continue
+        started = time.perf_counter()
         table = (estimates or {}).get(action)
         if table is None:
             raise EstimatesError(f"no transition-probability estimates for action {action!r}")
         ranked[action] = [(e.composition, e.p_hat) for e in table.ranked()]
-    return ranked, time.perf_counter() - started
+        seconds[action] = time.perf_counter() - started
+    return ranked, seconds
+
+
+class OnlineSelector:
+    """Selection by online walkouts (the paper's third estimator): at a connect action's
+    first attempt, one walkout of every composition of the action from the current state,
+    in the walkout plant (`ccb.diagrams.walkout`, dynamic), ranked by Eq. 1's score, then
+    fewer updates. A walkout is deterministic given its state, so one per composition is the
+    estimate. Its workers (one per held part, their simulators built) are made up front, so
+    the selection time is the walkouts' alone."""
+
+    def __init__(self, furniture: str, basis, plan, fidelity: str = "dynamic"):
+        from ccb.diagrams.walkout import WalkoutConfig, WalkoutWorker
+
+        self._basis, self._workers = basis, {}
+        for a in plan.actions:
+            if a.name in basis.connect_actions and (a.name, a.args[0]) not in self._workers:
+                config = WalkoutConfig(furniture, a.name, a.args[0], fidelity)
+                worker = WalkoutWorker(config, basis)
+                for composition in basis.action_space(a.name):
+                    worker.prepare(composition)
+                self._workers[(a.name, a.args[0])] = worker
+
+    def __call__(self, action, q: np.ndarray, X_WS: RigidTransform) -> tuple[list, float]:
+        """([(composition, p̂), ...] best first, seconds) from arm angles q [rad] and the
+        target site's pose X_WS."""
+        started = time.perf_counter()
+        worker = self._workers[(action.name, action.args[0])]
+        try:
+            start = worker.start_at(q, X_WS)
+        except CcbError:  # no goal configuration from here: no composition is preferred
+            start = None
+        scored = []
+        for composition in self._basis.action_space(action.name):
+            r = worker.run(composition, start=start) if start is not None else None
+            score, updates = (r.score, r.updates) if r is not None else (0.0, 0)
+            scored.append((-score, updates, composition.label, composition, score))
+        ranked = [(c, p) for *_, c, p in sorted(scored, key=lambda x: x[:3])]
+        return ranked, time.perf_counter() - started
 
 
 @dataclass(frozen=True)
 class Fault:
     """A fault injected when the supervisor's log first shows an event containing `when`.
 
-    kind: "bump" turns the arm's joints by `magnitude` [rad] at once (the held part moves
-    with it: a part displaced before connection); "drop" releases the grasp weld and puts the
-    part 5 cm below the fingers (a part dropped in transport).
+    kind: "bump" turns the arm's joints at once, each by `magnitude` [rad], or with a `seed`
+    by U[-magnitude, magnitude] drawn from it (the held part moves with the hand: a part
+    displaced before connection; at "<action> compose" it is the start distribution of the
+    walkouts' ready starts); "drop" releases the grasp weld: the part falls from where it
+    is (a part dropped in transport); "knock" slides the free `part` by `magnitude` [m]
+    along the world x axis, or along a seeded random horizontal direction (a part knocked
+    out of place: when it is the next pick-up, its grasp, already planned, closes on nothing).
     """
 
     when: str
     kind: str
-    magnitude: float = 0.05  # [rad]
+    magnitude: float = 0.05  # [rad] bump, [m] knock
+    seed: int | None = None
+    part: str = ""  # the part a knock moves
 
     def apply(self, diagram, context) -> None:
+        """Inject the fault into the assembly's `context` (plant state and welds)."""
         station, plant = diagram.station, diagram.station.plant
         plant_context = plant.GetMyMutableContextFromRoot(context)
         held = [n.split("/")[2] for n in station.welds.active(context) if n.startswith("grasp/")]
@@ -159,19 +210,35 @@ class Fault:
             for p in held
         }
         if self.kind == "bump":
-            for name in arm_joint_names("right"):
+            names = arm_joint_names("right")
+            m = self.magnitude
+            dq = (
+                [m] * len(names)
+                if self.seed is None
+                else np.random.default_rng(self.seed).uniform(-m, m, len(names))
+            )
+            for name, d in zip(names, dq, strict=True):
                 joint = plant.GetJointByName(name)
-                joint.set_angle(plant_context, joint.get_angle(plant_context) + self.magnitude)
+                lo, hi = joint.position_lower_limit(), joint.position_upper_limit()
+                joint.set_angle(
+                    plant_context, float(np.clip(joint.get_angle(plant_context) + d, lo, hi))
+                )
             X_WG = station.gripper_frame("right").CalcPoseInWorld(plant_context)
             for part, X in X_GP.items():  # the held part moves with the hand
                 plant.SetFreeBodyPose(plant_context, station.part_body(part), X_WG.multiply(X))
         elif self.kind == "drop":
-            for part, X in X_GP.items():  # out of the fingers, 5 cm below them
+            for part in X_GP:  # out of the fingers: it falls from where it is
                 station.welds.grasp(context, "right", part, False)
-                below = RigidTransform([0.0, 0.0, -0.05]).multiply(X_WG.multiply(X))
-                plant.SetFreeBodyPose(plant_context, station.part_body(part), below)
+        elif self.kind == "knock":
+            body = station.part_body(self.part)
+            X_WP = body.EvalPoseInWorld(plant_context)
+            yaw = 0.0 if self.seed is None else np.random.default_rng(self.seed).uniform(0, 6.3)
+            shift = self.magnitude * np.array([np.cos(yaw), np.sin(yaw), 0.0])
+            plant.SetFreeBodyPose(
+                plant_context, body, RigidTransform(X_WP.rotation(), X_WP.translation() + shift)
+            )
         else:
-            raise ExecutionError(f"unknown fault kind {self.kind!r}; use bump or drop")
+            raise ExecutionError(f"unknown fault kind {self.kind!r}; use bump, drop or knock")
 
 
 def run_trial(
@@ -182,19 +249,33 @@ def run_trial(
     record=None,
     max_sim_s: float = 400.0,
     faults=(),
+    method: str = "estimates",
 ) -> dict:
     """Plan, select and execute one assembly; returns the trial's row for Tables III-IV.
 
-    `faults` are injected as the supervisor's log reaches them (see `Fault`)."""
+    `method` "estimates" selects by a lookup in `estimates` ({action: EstimateTable});
+    "online" by walkouts from the current state at each connect (`OnlineSelector`;
+    `estimates` is unused). `faults` are injected as the supervisor's log reaches them
+    (see `Fault`)."""
     from ccb.diagrams.recording import find_visualizer, start_meshcat, write_recording
     from ccb.models.furniture import load_furniture
 
     basis = basis or default_basis()
     spec = load_furniture(scenario.furniture)
     plan = pddl_plan(spec)
-    ranked, selection_s = rank_compositions(basis, plan, estimates)
+    selector, lookup_s = None, {}
+    if method == "online":
+        selector = OnlineSelector(scenario.furniture, basis, plan)
+        ranked = {
+            a: [(c, None) for c in basis.action_space(a)]
+            for a in sorted({a.name for a in plan.actions} & set(basis.connect_actions))
+        }
+    elif method == "estimates":
+        ranked, lookup_s = rank_compositions(basis, plan, estimates)
+    else:
+        raise ExecutionError(f"unknown selection method {method!r}; use estimates or online")
     meshcat = start_meshcat() if record else None
-    diagram = build_assembly_diagram(scenario, plan, ranked, basis, settings, meshcat)
+    diagram = build_assembly_diagram(scenario, plan, ranked, basis, settings, meshcat, selector)
     context = diagram.CreateDefaultContext()
     simulator = Simulator(diagram, context)
     visualizer = find_visualizer(diagram)
@@ -206,14 +287,10 @@ def run_trial(
     sup_context = supervisor.GetMyContextFromRoot(context)
     requested_port = supervisor.GetOutputPort("welds")
     active: frozenset = frozenset()
-    pending = list(faults)
+    pending, applied = list(faults), []
     started = time.perf_counter()
     while not supervisor.state(context).done and context.get_time() < max_sim_s:
         simulator.AdvanceTo(context.get_time() + period)
-        for fault in list(pending):
-            if any(fault.when in text for _, text in supervisor.state(context).events):
-                fault.apply(diagram, simulator.get_mutable_context())
-                pending.remove(fault)
         requested = requested_port.Eval(sup_context)
         if requested != active:
             for name in requested - active:
@@ -221,12 +298,27 @@ def run_trial(
             for name in active - requested:
                 welds.set(simulator.get_mutable_context(), name, False)
             active = requested
+        for fault in list(pending):  # after the welds: a drop releases a grasp made just now
+            if any(fault.when in text for _, text in supervisor.state(context).events):
+                fault.apply(diagram, simulator.get_mutable_context())
+                pending.remove(fault)
+                applied.append({**asdict(fault), "t": round(context.get_time(), 3)})
     execution_s = time.perf_counter() - started
     state = supervisor.state(context)
+    connects = [asdict(c) for c in state.connects]
+    for c in connects:
+        if c["selection_s"] is None:
+            c["selection_s"] = lookup_s.get(c["action"].strip("()").split()[0])
+    if selector is None:
+        selection_s = sum(lookup_s.values())
+    else:  # online selection runs inside execution: count it once, as selection
+        selection_s = sum(c["selection_s"] or 0.0 for c in connects)
+        execution_s -= selection_s
     result = {
         "seed": scenario.seed,
         "plan": [str(a) for a in plan.actions],
-        "connects": [asdict(c) for c in state.connects],
+        "method": method,
+        "connects": connects,
         "success": bool(state.success),
         "failure": state.failure or (None if state.done else "time-out"),
         "planning_s": plan.planning_s,
@@ -234,6 +326,7 @@ def run_trial(
         "execution_s": execution_s,
         "sim_s": context.get_time(),
         "events": state.events,
+        "faults": applied,  # the injected faults, with the time [s] each was applied
     }
     if record:
         result["recording"] = str(record)

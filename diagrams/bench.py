@@ -5,7 +5,8 @@ Every figure is ``{"median", "min", "max", "repeats"}`` over ``repeats`` repetit
 - ``walkouts_per_s``: walkouts per wall second, insert (2 compositions) and screw
   (6 compositions) mixed, ``n`` walkouts each, through `run_walkouts`, with 1 worker and
   with all cores (``os.cpu_count()``); early stops count as walkouts. The wall time includes
-  building the workers (and, with all cores, starting the process pool) every repetition.
+  building the workers (and, with all cores, starting the process pool, once for both
+  actions as the runner keeps it) every repetition.
 - ``montecarlo_per_s``: the same dynamic walkouts (same compositions, same start and goal from
   the same seeds) through Drake's ``MonteCarloSimulation``, which builds a fresh
   `WalkoutDiagram` and Simulator per sample; its output is the final composed potential φ_a.
@@ -18,8 +19,9 @@ Every figure is ``{"median", "min", "max", "repeats"}`` over ``repeats`` repetit
   controller's step, `Composer.step`) at random configurations; ``floor_us``: the control
   plant's own SetPositions + CalcPoseInWorld + CalcJacobianSpatialVelocity for that frame;
   ``update_over_floor`` their ratio.
-- ``plant_step_us``: one step of the walkout plant, the reused Simulator of a dynamic worker
-  advanced with the arm holding still (its goals met; the composer still updates at 20 Hz).
+- ``plant_step_us``: one step of the walkout plant (`WalkoutConfig.time_step`, 2 per update),
+  the reused Simulator of a dynamic worker advanced with the arm holding still (its goals
+  met; the composer still updates at 20 Hz, and its update is in the figure).
 - ``planning_s``: pyperplan A* (`ccb.pddl.plan`) for the chair, the table and generated tables
   of 8, 16 and 32 legs; ``selection_us``: `EstimateTable.best()` on a shipped table (a
   lookup: the table ranks its estimates when it loads).
@@ -54,6 +56,7 @@ from ccb.composer import Composer, Progress
 from ccb.composition import Composition
 from ccb.estimates import load_estimates, walkout_seed
 
+from . import runner
 from .runner import run_walkouts
 from .walkout import WalkoutConfig, WalkoutDiagram, WalkoutWorker
 
@@ -102,9 +105,10 @@ def _configs(fidelity: str, scale: Scale) -> list[tuple[WalkoutConfig, list[str]
 
 def _walkout_rate(fidelity: str, workers: int, scale: Scale, seed: int):
     """(walkouts per wall second, the results) of one mixed run."""
-    from . import runner
-
-    runner._local.__dict__.pop("workers", None)  # workers_1 builds its workers, as a pool does
+    # Cold, every repetition: workers_1 builds its workers; workers_all starts its pool (kept
+    # for both actions, as `run_walkouts` keeps it) and its processes build theirs.
+    runner._local.__dict__.pop("workers", None)
+    runner.shutdown_pools()
     started = time.perf_counter()
     results = []
     for config, labels in _configs(fidelity, scale):
@@ -133,10 +137,10 @@ def _montecarlo_rate(scale: Scale, seed: int):
         composition = Composition.parse(label)
         rng = np.random.default_rng(walkout_seed(seed, label, index))
         q_start, q_goal, X_WT = worker.sample(rng)
-        d = WalkoutDiagram(worker.config, worker.task, composition, worker.controllers)
-        # RandomSimulation resets the context to the defaults: the start lives there.
+        # RandomSimulation resets the context to the defaults: the start lives there (the
+        # target's pose is a default parameter, fixed at construction).
+        d = WalkoutDiagram(worker.config, worker.task, composition, worker.controllers, X_WT=X_WT)
         d.plant.SetDefaultPositions(d.arm, q_start)
-        d.plant.SetDefaultFloatingBaseBodyPose(d.target_body, X_WT)
         context = d.CreateDefaultContext()
         goals = worker.goals(q_start, q_goal)
         for name in composition.priority:
@@ -225,7 +229,6 @@ def _update_and_floor(scale: Scale) -> tuple[list[float], list[float]]:
 def _plant_step_us(scale: Scale) -> dict:
     """µs per plant step of a dynamic worker's reused Simulator, the arm holding still."""
     from pydrake.common.value import AbstractValue
-    from pydrake.multibody.math import SpatialVelocity
 
     worker = WalkoutWorker(WalkoutConfig())
     composition = Composition.parse("pos ◁ rot")
@@ -243,8 +246,7 @@ def _plant_step_us(scale: Scale) -> dict:
         context.SetTime(0.0)
         d.plant.SetPositions(run.plant_context, d.arm, q)
         d.plant.SetVelocities(run.plant_context, d.arm, np.zeros(len(q)))
-        d.plant.SetFreeBodyPose(run.plant_context, d.target_body, X_WT)
-        d.plant.SetFreeBodySpatialVelocity(run.plant_context, d.target_body, SpatialVelocity.Zero())
+        d.set_target_pose(run.plant_context, X_WT)
         run.simulator.Initialize()
         started = time.perf_counter()
         run.simulator.AdvanceTo(scale.plant_steps * worker.config.time_step)
@@ -302,6 +304,7 @@ def run_bench(quick: bool = True, scale: Scale | None = None, seed: int = 0) -> 
                     mc_rate, phis = _montecarlo_rate(scale, seed)
                     montecarlo.append(mc_rate)
                     agreement.append(_agreement(results, phis))
+    runner.shutdown_pools()  # the bench's pool processes hold memory the rest does not need
     dynamic = rates["dynamic"]
     update, floor = _update_and_floor(scale)
     wall, factor = _assembly(scale)

@@ -11,7 +11,10 @@ Executors, by arguments:
 - default: a `ProcessPoolExecutor` of ``workers`` (default: all cores) on the ``forkserver``
   start method. Drake is not fork-safe once used, and ``fork`` would copy this process; the
   fork server is a fresh interpreter that imports this module once and forks each worker
-  from there, so workers start in milliseconds instead of re-importing Drake (``spawn``);
+  from there, so workers start in milliseconds instead of re-importing Drake (``spawn``).
+  The pool is kept for the next run with as many workers (`shutdown_pools` stops it), so
+  its processes keep their workers and Simulators: starting a pool and building its workers
+  costs about 1-3 s, a large part of a short run;
 - ``client=`` a `dask.distributed.Client`, or ``scheduler="tcp://HOST:PORT"`` to connect to
   one (within `CONNECT_TIMEOUT`). Its workers need ``ccb`` installed.
 
@@ -56,6 +59,7 @@ from ccb.estimators import (
     non_negative_int,
     pointwise_result,
     positive_int,
+    probe_scheduler,
     resume_checkpoint,
     write_checkpoint_header,
 )
@@ -248,9 +252,28 @@ def _pool_context():
     return context
 
 
+_pools: dict[int, ProcessPoolExecutor] = {}  # by worker count, kept for the next run
+
+
+def _pool(workers: int) -> ProcessPoolExecutor:
+    """This process's pool of ``workers`` processes, started on first use and kept with the
+    workers' cached diagrams, so the next run (another action, a bench repetition, online
+    walkouts) skips starting processes and building Simulators. Processes start as chunks
+    need them. `shutdown_pools` stops them; so does the interpreter's exit."""
+    if (pool := _pools.get(workers)) is None:
+        pool = _pools[workers] = ProcessPoolExecutor(workers, mp_context=_pool_context())
+    return pool
+
+
+def shutdown_pools() -> None:
+    """Stop the kept process pools (their workers finish the chunks they hold)."""
+    while _pools:
+        _pools.popitem()[1].shutdown(cancel_futures=True)
+
+
 def _on_pool(workers: int, args, todo, start) -> Iterator[list[WalkoutResult]]:
     chunks = _chunks(todo, workers)
-    pool = ProcessPoolExecutor(min(workers, len(chunks)), mp_context=_pool_context())
+    pool = _pool(workers)
     try:
         pending = {pool.submit(run_chunk, *args, chunk, start) for chunk in chunks}
         while pending:
@@ -258,14 +281,15 @@ def _on_pool(workers: int, args, todo, start) -> Iterator[list[WalkoutResult]]:
             for future in finished:
                 yield _result(future)
     except BrokenProcessPool:
+        _pools.pop(workers, None)  # never reuse a broken pool
         raise ExecutionError(
             "a walkout worker process died; the walkouts finished so far are in the "
             "checkpoint, if any (resume to continue)."
         ) from None
     except BaseException:  # an error, an interrupt or close(): stop the workers now
+        _pools.pop(workers, None)
         _terminate(pool)
         raise
-    pool.shutdown()
 
 
 def _terminate(pool: ProcessPoolExecutor) -> None:
@@ -299,6 +323,7 @@ def _on_scheduler(address: str, args, todo, start) -> Iterator[list[WalkoutResul
         raise ExecutionError(
             f"{address!r} is not a Dask scheduler address (tcp://HOST:PORT): {e}."
         ) from None
+    probe_scheduler(address, CONNECT_TIMEOUT)  # Client's timeout misses a silent peer
     try:
         client = distributed.Client(address, timeout=CONNECT_TIMEOUT, set_as_default=False)
     except (OSError, TimeoutError, ValueError) as e:
@@ -355,6 +380,8 @@ def estimate(
     progress: bool = True,
     furniture: str | None = None,
     start: Start | None = None,
+    starts: str = "uniform",
+    ready_noise: float = WalkoutConfig.ready_noise,
 ) -> EstimateTable:
     """P̂ of every composition of ``action`` by ``method`` (see ``ccb.estimators``).
 
@@ -366,6 +393,9 @@ def estimate(
       (q_start, q_goal, X_WT) (default: sampled from ``seed``). A walkout is deterministic
       given its state, so the n walkouts of a composition agree and n = 1 suffices.
 
+    ``starts``: the walkouts' start distribution, ``uniform`` (the paper's) or ``ready``
+    (the supervisor's ready pose, each joint off by U[-ready_noise, ready_noise] [rad];
+    see `WalkoutWorker.sample`).
     ``basis`` None is the default basis. Furniture defaults: insert → swivel_chair, screw →
     table. Executors and checkpoints are those of `run_walkouts`.
     """
@@ -375,7 +405,7 @@ def estimate(
     )
     config = WalkoutConfig(
         furniture=default_furniture(action, furniture), action=action, fidelity=fidelity,
-        steps=steps,
+        steps=steps, starts=starts, ready_noise=ready_noise,
     ).validate()  # fmt: skip
     connect_task(load_furniture(config.furniture), action, config.part or None)  # fail early
     if start is not None and method != "online":
@@ -392,5 +422,5 @@ def estimate(
     )  # fmt: skip
     return EstimateTable.from_results(
         basis, action, results, method=method, fidelity=config.fidelity, steps=config.steps,
-        seed=seed,
+        seed=seed, starts=starts if starts == "uniform" else f"{starts} ±{ready_noise:g} rad",
     )  # fmt: skip

@@ -82,8 +82,10 @@ def load_scenario(path: str | Path | None = None, *, data: str | None = None, **
     """Load a Scenario from a YAML file or string (missing keys keep their defaults)."""
     try:
         if path is not None:
-            if not Path(path).is_file():
+            if not Path(path).exists():
                 raise ScenarioError(f"the scenario file {str(path)!r} does not exist")
+            if not Path(path).is_file():
+                raise ScenarioError(f"the scenario file {str(path)!r} is not a file")
             scenario = yaml_load_typed(schema=Scenario, filename=str(path), defaults=Scenario())
         elif data is not None:
             scenario = yaml_load_typed(schema=Scenario, data=data, defaults=Scenario())

@@ -94,17 +94,41 @@ def goal_from_scene(spec: FurnitureSpec, path: str | Path) -> tuple[tuple[str, s
         spec,
         connections=tuple(c for c in spec.connections if c.part in poses and c.target in poses),
     )
-    goal = infer_goal(shown, site_poses(spec, poses))
+    sites = site_poses(spec, poses)
+    goal = infer_goal(shown, sites)
+    joined = _undeclared_join(spec, sites)
+    if joined is not None:
+        connections = ", ".join(f"{c.part} → {c.target}" for c in spec.connections)
+        raise PlanningError(
+            f"{where} joins {joined[0]!r} and {joined[1]!r}, which {spec.name} does not connect "
+            f"(its connections: {connections})."
+        )
     if not goal:
         raise PlanningError(f"{where} shows no connection: no two part sites coincide.")
     return goal
+
+
+def _undeclared_join(spec: FurnitureSpec, sites, position_tol=0.005, angle_tol=0.05):
+    """Two parts whose sites coincide (as `infer_goal` tests it: origins and z axes) but
+    which the furniture does not connect, e.g. the seat straight on the base; else None."""
+    declared = {frozenset((c.part, c.target)) for c in spec.connections}
+    items = list(sites.items())
+    for i, ((part_a, _), X_a) in enumerate(items):
+        for (part_b, _), X_b in items[i + 1 :]:
+            if part_a == part_b or frozenset((part_a, part_b)) in declared:
+                continue
+            distance = np.linalg.norm(X_a[:3, 3] - X_b[:3, 3])
+            cos = float(np.clip(X_a[:3, 2] @ X_b[:3, 2], -1.0, 1.0))
+            if distance <= position_tol and np.arccos(cos) <= angle_tol:
+                return part_a, part_b
+    return None
 
 
 def _furniture_name(path: str | Path, where: str):
     """The scene's ``furniture``; a YAML syntax error as one line (PyYAML's spans several)."""
     try:
         data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
-    except OSError:
+    except (OSError, UnicodeDecodeError):
         return None  # load_goal_scene reports it
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)

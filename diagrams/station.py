@@ -71,14 +71,17 @@ class Welds:
 
     @staticmethod
     def grasp_name(side: str, part: str) -> str:
+        """The weld name for the `side` gripper grasping `part`: "grasp/<side>/<part>"."""
         return f"grasp/{side}/{part}"
 
     @staticmethod
     def connection_name(part: str, target: str) -> str:
+        """The weld name for `part` connected to `target`: "connect/<part>/<target>"."""
         return f"connect/{part}/{target}"
 
     @property
     def names(self) -> tuple[str, ...]:
+        """Every declared weld name, in declaration order."""
         return tuple(self._welds)
 
     def _weld(self, name: str) -> Weld:
@@ -93,19 +96,24 @@ class Welds:
         self._plant.SetConstraintActiveStatus(plant_context, self._weld(name).id, active)
 
     def is_active(self, context, name: str) -> bool:
+        """Whether weld `name` is active in `context` (the plant's or any parent context)."""
         plant_context = self._plant.GetMyContextFromRoot(context)
         return self._plant.GetConstraintActiveStatus(plant_context, self._weld(name).id)
 
     def active(self, context) -> tuple[str, ...]:
+        """The names of the welds active in `context`, in declaration order."""
         return tuple(n for n in self._welds if self.is_active(context, n))
 
     def grasp(self, context, side: str, part: str, active: bool = True) -> None:
+        """Attach (or, with ``active=False``, release) `part` to the `side` gripper."""
         self.set(context, self.grasp_name(side, part), active)
 
     def connect(self, context, part: str, target: str, active: bool = True) -> None:
+        """Weld (or, with ``active=False``, unweld) `part` to `target` at their mating sites."""
         self.set(context, self.connection_name(part, target), active)
 
     def deactivate_all(self, context) -> None:
+        """Deactivate every weld: all parts free, nothing grasped."""
         for name in self._welds:
             self.set(context, name, False)
 
@@ -130,6 +138,7 @@ class Station(Diagram):
         return context
 
     def part_body(self, part: str):
+        """The rigid body of `part` (each part is a single-body model instance)."""
         if part not in self.parts:
             raise ModelError(f"the station has no part {part!r}; it has {', '.join(self.parts)}")
         (index,) = self.plant.GetBodyIndices(self.parts[part])
@@ -142,6 +151,7 @@ class Station(Diagram):
         return self.plant.GetFrameByName(name, self.parts[part])
 
     def gripper_frame(self, side: str = "right"):
+        """The `side` gripper's tool frame on Baxter, where grasps are welded."""
         return self.plant.GetFrameByName(gripper_frame_name(side), self.baxter)
 
 
@@ -155,6 +165,7 @@ class StationDiagram(Diagram):
         self.station = station
 
     def CreateDefaultContext(self):
+        """A default context with every station weld inactive (Drake's default is active)."""
         context = super().CreateDefaultContext()
         self.station.welds.deactivate_all(context)
         return context
@@ -208,7 +219,8 @@ def sample_placement(
     bounds (the jig bounds for a jig) and, for a free part, in the reach disc; its yaw is
     uniform in its range. A sample is rejected when its footprint circle
     leaves the work table or comes within `clearance` of one already placed. Parts rest with
-    their part frame `rest_height` above the table surface.
+    their part frame `rest_height` above the table surface. Interchangeable parts
+    (`FurnitureSpec.interchangeable`) are then labelled by distance to the first jig.
     """
     rng = np.random.default_rng(scenario.seed)
     p = scenario.placement
@@ -241,6 +253,13 @@ def sample_placement(
         placed.append((xy, r))
         z = scenario.work_table_height + part.rest_height
         poses[part.name] = RigidTransform(RollPitchYaw(0, 0, yaw), [xy[0], xy[1], z])
+    if spec.fixed_parts:  # identical parts take the sampled poses nearest the jig first
+        jig = poses[spec.fixed_parts[0].name].translation()[:2]
+        for group in spec.interchangeable:
+            by_distance = sorted(
+                (poses[n] for n in group), key=lambda X: np.linalg.norm(X.translation()[:2] - jig)
+            )
+            poses.update(zip(group, by_distance, strict=True))
     return poses
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import time
 from collections.abc import Callable, Iterable
@@ -24,6 +25,7 @@ from tqdm import tqdm
 from ccb.basis import default_basis
 from ccb.errors import ExecutionError, ScenarioError
 from ccb.io import atomic_write_text, read_records
+from ccb.pddl import plan as pddl_plan
 
 METHODS = ("estimates", "online")
 RETRIES = ("same", "next")
@@ -44,13 +46,18 @@ def run_trials(
     progress: bool = True,
     on_trial: Callable[[dict], None] | None = None,
     max_sim_s: float = 400.0,
+    bump: float = 0.0,
 ) -> dict:
     """Run `trials` assemblies of `furniture`, trial k with scenario seed `seed + k`.
 
     Returns {"furniture", "trials": [run_trial rows, by seed], "summary": summarize(...)}.
     `estimates_paths`: estimate tables (else the shipped ones), checked against the basis.
     `method`: "estimates" selects each connect action's composition by a lookup in them;
-    "online" (walkouts from the current state) is not implemented yet. `retry`: after a
+    "online" by walkouts of every composition from the current state, at each connect
+    (`ccb.diagrams.assembly.OnlineSelector`). `bump` [rad]: as each connect action's first
+    composition starts, every arm joint is turned by U[-bump, bump] (seeded by the trial and
+    the action): the walkouts' `ready` start distribution with that noise, to measure
+    calibration against `ccb estimate --starts ready --ready-noise bump`. `retry`: after a
     failed connect, the "same" composition again or the "next" best. `record`: only the
     first trial (seed `seed`) records to Meshcat. `results`: the JSONL file (see the module
     docstring); `resume` needs it. `on_trial(row)` is called as each trial ends (also for
@@ -69,7 +76,10 @@ def run_trials(
         raise ExecutionError(f"unknown retry {retry!r}; choose one of: {', '.join(RETRIES)}")
     if resume and results is None:
         raise ExecutionError("resuming needs a results file to resume from")
+    if not (isinstance(bump, int | float) and math.isfinite(bump) and bump >= 0):
+        raise ExecutionError(f"the bump must be a non-negative angle in rad, not {bump!r}")
     spec = load_furniture(furniture)  # ModelError naming the furniture if unknown
+    plan = pddl_plan(spec)
     basis = default_basis()
     actions = sorted({c.action for c in spec.connections})
     estimates = _selection(method, basis, actions, estimates_paths)
@@ -82,8 +92,9 @@ def run_trials(
         "trials": trials,
         "method": method,
         "retry": retry,
+        "bump": bump,
         "basis_hash": basis.hash,
-        "estimates": {a: _fingerprint(estimates[a]) for a in actions},
+        "estimates": {a: _fingerprint(estimates[a]) for a in actions} if estimates else None,
     }
     seeds = [seed + k for k in range(trials)]
     done: dict[int, dict] = {}
@@ -111,6 +122,7 @@ def run_trials(
                 row = run_trial(
                     scenario, estimates, basis, settings,
                     record=record if s == seed else None, max_sim_s=max_sim_s,
+                    faults=_bumps(plan, bump, s), method=method,
                 )  # fmt: skip
             except RuntimeError as e:  # Drake's (a solver failure); the trials so far are kept
                 first = (str(e).strip().splitlines() or [type(e).__name__])[0].split(". ")[0]
@@ -138,11 +150,25 @@ def _check_int(name: str, value, low: int) -> None:
         raise ScenarioError(f"{name} must be a {kind} integer, not {value!r}")
 
 
-def _selection(method: str, basis, actions: list[str], paths) -> dict:
-    """What run_trial selects compositions with: the estimate tables, by action."""
+def _bumps(plan, bump: float, seed: int) -> list:
+    """One seeded bump per connect action, as its first composition starts."""
+    from ccb.diagrams.assembly import Fault
+
+    if bump == 0.0:
+        return []
+    connects = [a for a in plan.actions if a.name in default_basis().connect_actions]
+    return [
+        Fault(f"{a} compose", "bump", bump, seed=1000 * seed + k) for k, a in enumerate(connects)
+    ]
+
+
+def _selection(method: str, basis, actions: list[str], paths) -> dict | None:
+    """What run_trial selects compositions with: the estimate tables by action (None for
+    online selection, which needs none)."""
     if method == "online":
-        # The lead adds online walkouts (every composition simulated from the current state).
-        raise ExecutionError("--method online is not implemented yet")
+        if paths:
+            raise ExecutionError("online selection runs walkouts; it takes no --estimates")
+        return None
     from ccb.estimates import load_estimates
 
     return load_estimates(basis, actions, paths)

@@ -26,9 +26,20 @@ Fidelity:
 
 - ``dynamic``: a walkout plant reduced to what a walkout needs: Baxter with only the active
   arm's 7 joints (every other joint frozen at the neutral pose, fingers open), the held
-  part welded to the gripper by a joint at its grasp, the target part as a gravity-free
-  obstacle at the goal, point contact, SAP (TAMSI ignores PD gains, and Drake deprecates
-  it), PD on the arm as in the station. The robot's gravity is off, as in the station.
+  part welded to the gripper by a joint at its grasp, the target part welded at the goal
+  (an immovable obstacle, placed per walkout by a frame parameter), point contact, SAP
+  (TAMSI ignores PD gains, and Drake deprecates it), PD on the arm as in the station. The
+  robot's gravity is off, as in the station. The plant a composition drives folds the 36
+  links that the frozen joints weld to the base into the base, keeping their collision
+  geometry at its pose (25 bodies instead of 60; the same mass matrix and geometry poses),
+  drops visual geometry, and does not sample its output ports (only the state is read), so
+  a step costs about 0.6 of the full plant's. The sampler keeps the full plant.
+
+  Time step: dt = 0.01 s, 5 plant steps per 50 ms controller update (the update period
+  must be a multiple of dt). dt = 0.025 s ran about 1.15x faster again, P̂ within noise, but
+  against a dt = 0.002 s reference its arm trajectory was off by 0.20 rad (median largest
+  joint error; 0.033 at dt 0.01), so we keep fidelity: a walkout must be a faithful
+  simulation of the composition, not only reach the same outcome.
 - ``kinematic``: the same controllers and composer, the command integrated on the arm's
   kinematics with perfect tracking and no dynamics or contact.
 
@@ -39,20 +50,20 @@ composition across walkouts: it resets time and state, fixes the goals, calls
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 import traceback
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
-from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.multibody.math import SpatialVelocity
+from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
-from pydrake.multibody.tree import PdControllerGains
+from pydrake.multibody.tree import FixedOffsetFrame, PdControllerGains
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus
 
@@ -80,6 +91,7 @@ from ccb.systems.kinematics import ArmKinematics
 
 FIDELITIES = ("dynamic", "kinematic")
 STARTS = ("uniform", "ready")
+TARGET_ANCHOR = "target_anchor"  # the world frame the target is welded to
 READY_TRIES = 3  # ready starts drawn near one goal before another goal is drawn
 DEFAULT_PART = {"insert": "column", "screw": "leg0"}
 
@@ -93,18 +105,18 @@ class WalkoutConfig:
     part: str = ""  # the held part; "" = the action's default (column, leg0)
     fidelity: str = "dynamic"
     steps: int = 300  # T: controller updates at most
-    time_step: float = 0.01  # [s] walkout plant step
+    time_step: float = 0.01  # [s] walkout plant step: 5 per controller update (module note)
     settings: ComposerSettings = field(default_factory=ComposerSettings)
     side: str = "right"
     arm_kp: float = 400.0  # [N m/rad]
     arm_kd: float = 40.0  # [N m s/rad]
     sample_tries: int = 1000  # rejection-sampling budget for one collision-free configuration
     starts: str = "uniform"  # the start distribution: "uniform" (the paper's) or "ready"
-    ready_distance: tuple[float, float] = (0.03, 0.09)  # [m] site above its goal, along z
-    ready_position_noise: float = 0.005  # [m] standard deviation per axis
-    ready_rotation_noise: float = 0.10  # [rad] largest rotation about a random axis
+    ready_distance: tuple[float, float] = (0.05, 0.07)  # [m] site above its goal, along z
+    ready_noise: float = 0.02  # [rad] ready starts: each joint off by U[-noise, noise]
 
     def validate(self) -> WalkoutConfig:
+        """This config, or a ControllerError naming the first bad field."""
         if self.fidelity not in FIDELITIES:
             raise ControllerError(
                 f"unknown fidelity {self.fidelity!r}; choose dynamic or kinematic"
@@ -113,8 +125,16 @@ class WalkoutConfig:
             raise ControllerError(f"steps must be a positive integer, not {self.steps!r}")
         if not (math.isfinite(self.time_step) and self.time_step > 0):
             raise ControllerError(f"the time step must be positive, not {self.time_step!r}")
+        per_update = self.settings.period / self.time_step
+        if self.fidelity == "dynamic" and abs(per_update - round(per_update)) > 1e-9 * per_update:
+            raise ControllerError(
+                f"the time step {self.time_step!r} s must divide the controller period "
+                f"{self.settings.period!r} s"
+            )
         if self.side not in SIDES:
             raise ControllerError(f"unknown arm side {self.side!r}")
+        if not (math.isfinite(self.ready_noise) and self.ready_noise >= 0):
+            raise ControllerError(f"the ready noise must be >= 0 rad, not {self.ready_noise!r}")
         if self.starts not in STARTS:
             raise ControllerError(
                 f"unknown start distribution {self.starts!r}; choose uniform or ready"
@@ -145,18 +165,93 @@ def connect_task(spec, action: str, part: str | None = None) -> ConnectTask:
     )
 
 
-def _build_plant(builder, config: WalkoutConfig, task: ConnectTask):
-    """The reduced walkout plant (finalized): one arm, the held part, the target obstacle."""
+@functools.cache
+def _walkout_urdf(side: str, merged: bool) -> str:
+    """Baxter's URDF with only `side`'s 7 arm joints free (see `reduced_urdf`); `merged`
+    also folds every link welded to the base into the base (`_merge_static_links`)."""
+    frozen = {}
+    for s in SIDES:
+        frozen.update(zip(arm_joint_names(s), NEUTRAL_ARM_Q, strict=True))
+        frozen.update(zip(finger_joint_names(s), (FINGER_OPEN, -FINGER_OPEN), strict=True))
+    urdf = reduced_urdf(arm_joint_names(side), frozen)
+    return _merge_static_links(urdf, "base") if merged else urdf
+
+
+def _origin(element) -> RigidTransform:
+    origin = element.find("origin")
+    if origin is None:
+        return RigidTransform()
+    rpy = [float(v) for v in origin.get("rpy", "0 0 0").split()]
+    return RigidTransform(RollPitchYaw(rpy), [float(v) for v in origin.get("xyz", "0 0 0").split()])
+
+
+def _set_origin(element, X: RigidTransform) -> None:
+    origin = element.find("origin")
+    if origin is None:
+        origin = ET.Element("origin")
+        element.insert(0, origin)
+    origin.set("rpy", " ".join(f"{v:.17g}" for v in RollPitchYaw(X.rotation()).vector()))
+    origin.set("xyz", " ".join(f"{v:.17g}" for v in X.translation()))
+
+
+def _merge_static_links(urdf: str, root_link: str) -> str:
+    """The URDF with every link welded (by fixed joints) to `root_link` folded into it, and
+    no visual geometry. Their collision geometry moves to `root_link` at the same pose, so
+    contact with them is unchanged; their inertia does not matter (they never move). Of
+    Baxter's 57 links, 36 are static once the other arm, the head and the fingers are frozen:
+    the plant goes from 60 bodies to 25 and a step costs less (see the module note). (Also
+    dropping that geometry, which nothing in a run can touch, saved little and crashed a
+    later plant in the same process: keep it.)"""
+    root = ET.fromstring(urdf)
+    links = {link.get("name"): link for link in root.iterfind("link")}
+    by_child = {j.find("child").get("link"): j for j in root.iterfind("joint")}
+
+    def static_pose(name: str) -> RigidTransform | None:  # X_RootLink, None if it moves
+        X = RigidTransform()
+        while name != root_link:
+            joint = by_child.get(name)
+            if joint is None or joint.get("type") != "fixed":
+                return None
+            X = _origin(joint).multiply(X)
+            name = joint.find("parent").get("link")
+        return X
+
+    base, merged = links[root_link], set()
+    for name, link in links.items():
+        for visual in link.findall("visual"):
+            link.remove(visual)
+        if name == root_link or (X := static_pose(name)) is None:
+            continue
+        for i, collision in enumerate(link.findall("collision")):
+            _set_origin(collision, X.multiply(_origin(collision)))
+            collision.set("name", f"{name}_{collision.get('name') or 'collision'}_{i}")
+            base.append(collision)
+        root.remove(link)
+        root.remove(by_child[name])
+        merged.add(name)
+    for joint in root.iterfind("joint"):  # a moving joint on a folded link hangs on the root
+        parent = joint.find("parent")
+        if parent.get("link") in merged:
+            _set_origin(joint, static_pose(parent.get("link")).multiply(_origin(joint)))
+            parent.set("link", root_link)
+    return ET.tostring(root, encoding="unicode")
+
+
+def _build_plant(builder, config: WalkoutConfig, task: ConnectTask, run: bool = False, X_WT=None):
+    """The reduced walkout plant (finalized): one arm, the held part, the target obstacle.
+
+    `run` builds the plant a composition drives: the static links folded into the base, no
+    visual geometry, unsampled output ports (nothing reads the contact results or reaction
+    forces that sampling would compute every step). The sampler's plant keeps every link,
+    so its collision filters (adjacent bodies) are the station's. `X_WT` is the target's
+    default pose (a context resets to it)."""
     plant_config = MultibodyPlantConfig(
-        time_step=config.time_step, discrete_contact_approximation="sap", contact_model="point"
-    )
+        time_step=config.time_step, discrete_contact_approximation="sap", contact_model="point",
+        use_sampled_output_ports=not run,
+    )  # fmt: skip
     plant, scene_graph = AddMultibodyPlant(plant_config, builder)
     active = arm_joint_names(config.side)
-    frozen = {}
-    for side in SIDES:
-        frozen.update(zip(arm_joint_names(side), NEUTRAL_ARM_Q, strict=True))
-        frozen.update(zip(finger_joint_names(side), (FINGER_OPEN, -FINGER_OPEN), strict=True))
-    (arm,) = Parser(plant).AddModelsFromString(reduced_urdf(active, frozen), "urdf")
+    (arm,) = Parser(plant).AddModelsFromString(_walkout_urdf(config.side, run), "urdf")
     base = RigidTransform([0.0, 0.0, baxter_model().base_height])
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base", arm), base)
     plant.set_gravity_enabled(arm, False)
@@ -171,30 +266,45 @@ def _build_plant(builder, config: WalkoutConfig, task: ConnectTask):
     # The held part rides on the gripper: a weld joint at its grasp, no constraint needed.
     gripper = plant.GetFrameByName(gripper_frame_name(config.side), arm)
     plant.WeldFrames(gripper, plant.GetFrameByName("grasp", part))
-    plant.set_gravity_enabled(target, False)  # an obstacle placed at the goal
+    # The target is an immovable obstacle at the goal (a free one was pushed away, up to
+    # 0.24 m, by the parts it should stop): welded to a world frame whose pose is a context
+    # parameter, set per walkout (`set_target_pose`).
+    anchor = FixedOffsetFrame(TARGET_ANCHOR, plant.world_frame(), X_WT or RigidTransform())
+    anchor = plant.AddFrame(anchor)
+    plant.WeldFrames(anchor, plant.GetBodyByName(task.target, target).body_frame())
     plant.Finalize()
-    # Sampled starts and goals must clear even the torso's convex hull.
-    filter_robot_collisions(plant, scene_graph, arm, body=False)
+    if not run:  # sampled starts and goals must clear even the torso's convex hull
+        filter_robot_collisions(plant, scene_graph, arm, body=False)
     part_body = plant.GetBodyByName(task.part, part)
     target_body = plant.GetBodyByName(task.target, target)
     return plant, scene_graph, (arm, part_body, target_body)
 
 
 class WalkoutDiagram(Diagram):
-    """The walkout plant, with one composition driving the arm when one is given."""
+    """The walkout plant, with one composition driving the arm when one is given.
+
+    `kinematics` (an `ArmKinematics`, default: a new one) may be shared by the diagrams of
+    one process, which run one at a time; it saves building a control plant per diagram.
+    `X_WT` is the target's default pose (default: identity; `set_target_pose` moves it)."""
 
     def __init__(
-        self, config: WalkoutConfig, task: ConnectTask, composition=None, controllers=None
+        self,
+        config: WalkoutConfig,
+        task: ConnectTask,
+        composition=None,
+        controllers=None,
+        kinematics: ArmKinematics | None = None,
+        X_WT: RigidTransform | None = None,
     ):
         super().__init__()
         builder = DiagramBuilder()
         self.plant, self.scene_graph, (self.arm, self.part_body, self.target_body) = _build_plant(
-            builder, config, task
+            builder, config, task, composition is not None, X_WT
         )
         self.composer = None
         self.controllers: dict[str, ControllerSystem] = {}
         if composition is not None:
-            kin = ArmKinematics(config.side)
+            kin = kinematics or ArmKinematics(config.side)
             composer = builder.AddSystem(NullspaceComposition(composition, kin, config.settings))
             arm_state = self.plant.get_state_output_port(self.arm)
             builder.Connect(arm_state, composer.GetInputPort("arm_state"))
@@ -214,6 +324,10 @@ class WalkoutDiagram(Diagram):
             self._exclude_robot_contacts()
         builder.ExportOutput(self.scene_graph.get_query_output_port(), "query_object")
         builder.BuildInto(self)
+
+    def set_target_pose(self, plant_context, X_WT: RigidTransform) -> None:
+        """Place the (world-welded) target body at X_WT in `plant_context`."""
+        self.plant.GetFrameByName(TARGET_ANCHOR).SetPoseInParentFrame(plant_context, X_WT)
 
     def _exclude_robot_contacts(self) -> None:
         """Let the moving arm pass through itself and the held part (see the module note)."""
@@ -266,8 +380,9 @@ class WalkoutWorker:
         self._checker = WalkoutDiagram(config, self.task)
         self._checker_context = self._checker.CreateDefaultContext()
         self._checker_plant = self._checker.plant.GetMyMutableContextFromRoot(self._checker_context)
-        X_PG = self._checker.plant.GetFrameByName("grasp").GetFixedPoseInBodyFrame()
-        X_PF = self._checker.plant.GetFrameByName(self.task.part_site).GetFixedPoseInBodyFrame()
+        plant, held = self._checker.plant, self._checker.part_body.model_instance()
+        X_PG = plant.GetFrameByName("grasp", held).GetFixedPoseInBodyFrame()
+        X_PF = plant.GetFrameByName(self.task.part_site, held).GetFixedPoseInBodyFrame()
         self.X_GF = X_PG.InvertAndCompose(X_PF)  # the held part's site in the gripper frame
         X_TS = self._checker.plant.GetFrameByName(self.task.target_site).GetFixedPoseInBodyFrame()
         self._X_ST = X_TS.inverse()  # the target's body in its site frame
@@ -287,7 +402,7 @@ class WalkoutWorker:
         """No pair of unfiltered geometries penetrates deeper than `depth` [m]."""
         plant, ctx = self._checker.plant, self._checker_plant
         plant.SetPositions(ctx, self._checker.arm, q)
-        plant.SetFreeBodyPose(ctx, self._checker.target_body, X_WT)
+        self._checker.set_target_pose(ctx, X_WT)
         query = self._checker.GetOutputPort("query_object").Eval(self._checker_context)
         return not any(p.depth > depth for p in query.ComputePointPairPenetration())
 
@@ -323,19 +438,51 @@ class WalkoutWorker:
         raise ModelError(f"no collision-free goal configuration in {tries} samples")
 
     def _ready_start(self, rng: np.random.Generator, q_goal: np.ndarray):
-        """The start an execution gives a connect action: the supervisor's ready pose, the
-        held part's site a distance along its goal's z axis, off by a tracking error (a
-        position noise and a rotation about a random axis), solved by the supervisor's IK
-        seeded at q' (one IK branch, as the supervisor's move). None when IK fails."""
-        c = self.config
+        """The start an execution gives a connect action: the supervisor's ready pose (the
+        held part's site a distance above its goal, along the goal's z axis, by the
+        supervisor's IK seeded at q', so on one IK branch as its move), then every joint off
+        by U[-ready_noise, ready_noise] [rad]: its tracking error, or a bump (the assembly's
+        `Fault("... compose", "bump", noise, seed=...)` draws the same). A controller whose
+        goal is set from the start (screw: the wrist turned by θ) starts where its goal is
+        θ away. None when IK fails."""
+        c, kin = self.config, self.kinematics
         X_goal = self.site_pose(q_goal)
-        up = X_goal.rotation().matrix()[:, 2] * rng.uniform(*c.ready_distance)
-        axis = rng.normal(size=3)
-        angle = rng.uniform(0.0, c.ready_rotation_noise)
-        R = RotationMatrix(AngleAxis(angle, axis / np.linalg.norm(axis)))
-        p = X_goal.translation() + up + rng.normal(0.0, c.ready_position_noise, 3)
-        X_ready = RigidTransform(R.multiply(X_goal.rotation()), p)
-        return self.kinematics.solve_ik(X_ready.multiply(self.X_GF.inverse()), q_goal)
+        up = RigidTransform([0.0, 0.0, rng.uniform(*c.ready_distance)])
+        q = kin.solve_ik(X_goal.multiply(up).multiply(self.X_GF.inverse()), q_goal)
+        if q is None:
+            return None
+        for controller in self.controllers.values():  # a goal set from the start, as screw's
+            if hasattr(controller, "goal_from"):
+                j = controller.joint
+                q[j] = self._joint_start(controller, q_goal[j], kin.q_lo[j], kin.q_hi[j])
+        return np.clip(q + rng.uniform(-c.ready_noise, c.ready_noise, len(q)), kin.q_lo, kin.q_hi)
+
+    @staticmethod
+    def _joint_start(controller, goal: float, lo: float, hi: float) -> float:
+        """A start angle [rad] θ before `goal` within [lo, hi]: a screw turns by θ in
+        execution (`goal_from`), so it does here."""
+        return goal - controller.theta if goal - controller.theta >= lo else goal + controller.theta
+
+    def start_at(self, q: np.ndarray, X_WS: RigidTransform):
+        """(q_start, q_goal, X_WT) for an online walkout from an execution's arm angles q
+        [rad] towards the target site's pose X_WS: q' by IK near q, with the held site on
+        X_WS at its nearest allowed rotation, and a goal set from the start (screw's) from q."""
+        q = np.asarray(q, dtype=float)
+        kin = self.kinematics
+        R_WF = self.site_pose(q).rotation().matrix()
+        X_goal = RigidTransform(FrameGoal(X_WS.GetAsMatrix4(), self.task.angles).nearest(R_WF))
+        q_goal = kin.solve_ik(X_goal.multiply(self.X_GF.inverse()), q)
+        if q_goal is None:
+            raise ControllerError("no IK solution puts the held part's site on its target")
+        for controller in self.controllers.values():
+            if hasattr(controller, "goal_from"):
+                j = controller.joint
+                q_goal[j] = controller.goal_from(float(q[j]), kin.q_lo[j], kin.q_hi[j])
+        return q, q_goal, X_WS.multiply(self._X_ST)
+
+    def prepare(self, composition) -> None:
+        """Build `composition`'s diagram and Simulator now rather than at its first walkout."""
+        self._simulation(Composition.parse(composition))
 
     def goals(self, q_start: np.ndarray, q_goal: np.ndarray) -> dict:
         """Each controller's goal: the site pose at q' with the connection's symmetry about
@@ -388,21 +535,23 @@ class WalkoutWorker:
         """Integrate the composed command with perfect tracking; no dynamics, no contact."""
         kin = self.kinematics
         composer = Composer(kin.q_lo, kin.q_hi, kin.v_max, self.config.settings)
-        controllers = [self.controllers[n] for n in composition.priority]
-        goal_values = [goals[n] for n in composition.priority]
+        # (controller step, goal) pairs and bound methods: the loop body is the hot path.
+        pairs = [(self.controllers[n].step, goals[n]) for n in composition.priority]
+        frame_state, compose, X_GF = kin.frame_state, composer.step, self.X_GF
         q = np.array(q_start, dtype=float)
         progress = Progress()
         for _ in range(self.config.steps):
-            frame = kin.frame_state(q, self.X_GF)
-            steps = [c.step(frame, g) for c, g in zip(controllers, goal_values, strict=True)]
-            q = q + composer.step(steps, q, progress)
+            frame = frame_state(q, X_GF)
+            q = q + compose([step(frame, goal) for step, goal in pairs], q, progress)
             if progress.done:
                 break
         return progress
 
     def _simulation(self, composition: Composition) -> _Run:
         if (run := self._runs.get(composition)) is None:
-            diagram = WalkoutDiagram(self.config, self.task, composition, self.controllers)
+            diagram = WalkoutDiagram(
+                self.config, self.task, composition, self.controllers, self.kinematics
+            )
             context = diagram.CreateDefaultContext()
             for name in composition.priority:
                 diagram.GetInputPort(f"grasp_{name}").FixValue(context, self.X_GF)
@@ -420,8 +569,7 @@ class WalkoutWorker:
         context.SetTime(0.0)
         d.plant.SetPositions(run.plant_context, d.arm, q_start)
         d.plant.SetVelocities(run.plant_context, d.arm, np.zeros(len(q_start)))
-        d.plant.SetFreeBodyPose(run.plant_context, d.target_body, X_WT)
-        d.plant.SetFreeBodySpatialVelocity(run.plant_context, d.target_body, SpatialVelocity.Zero())
+        d.set_target_pose(run.plant_context, X_WT)
         for name in composition.priority:
             goal = goals[name]
             value = [goal] if isinstance(goal, float) else AbstractValue.Make(goal)

@@ -21,7 +21,7 @@ from __future__ import annotations
 import functools
 import re
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import yaml
@@ -163,6 +163,10 @@ class FurnitureSpec:
     sdf_url: str
     parts: tuple[PartSpec, ...]
     connections: tuple[ConnectionSpec, ...]
+    # Groups of identical free parts (the table's legs), labelled at placement nearest the
+    # first jig first, so a plan that takes them in name order never carries one of them
+    # over another still standing.
+    interchangeable: tuple[tuple[str, ...], ...] = ()
 
     def part(self, name: str) -> PartSpec:
         """The part called `name`; raises ModelError if there is none."""
@@ -274,13 +278,21 @@ def load_furniture(name: str) -> FurnitureSpec:
         parts = tuple(_as_part(p, name) for p in raw["parts"])
         sdf_url = str(raw["sdf"])
         raw_connections = raw.get("connections") or []
+        interchangeable = tuple(tuple(str(n) for n in g) for g in raw.get("interchangeable", []))
     except (OSError, yaml.YAMLError, KeyError, TypeError) as e:
         raise ModelError(f"cannot read furniture metadata '{path}' ({e})") from None
     by_name = {p.name: p for p in parts}
     if len(by_name) != len(parts) or raw.get("name") != name:
         raise ModelError(f"furniture metadata '{path}' must be named '{name}' with unique parts")
     connections = tuple(_as_connection(c, by_name, name) for c in raw_connections)
-    spec = FurnitureSpec(name, sdf_url, parts, connections)
+    for group in interchangeable:
+        if len(set(group)) != len(group) or not all(
+            n in by_name and not by_name[n].fixed for n in group
+        ):
+            raise ModelError(f"an interchangeable group of '{name}' must name distinct free parts")
+        if len({replace(by_name[n], name="") for n in group}) != 1:
+            raise ModelError(f"the interchangeable parts {list(group)} of '{name}' differ")
+    spec = FurnitureSpec(name, sdf_url, parts, connections, interchangeable)
 
     frames = _sdf_frames(url_to_path(sdf_url))
     for p in parts:

@@ -13,8 +13,13 @@ desired state linearly over the period, which the station's PD tracks.
 `ccb.composer.Composer`, shared with the kinematic walkouts.
 
 State (discrete, one vector): q_from (n), q_to (n), t_k, updates, met, bad, φ_a, best φ_a,
-stall count, φ_a at the first update, then φ̃ of each controller. Outputs: `desired_state`
-[q (n), v (n)] and `status` [φ_a, met, bad_progress, updates, φ̃_1..φ̃_k].
+stall count, φ_a at the first update, step id, faults, then φ̃ of each controller.
+
+No NaN or infinity reaches the plant: a non-finite task or step gives the zero step (the
+composer counts it in `faults`, and the run ends on bad progress), and a non-finite measured
+joint angle at a restart is replaced by the last commanded one (or mid-range), also a fault.
+
+Outputs: `desired_state` [q (n), v (n)] and `status` [φ_a, met, bad_progress, updates, φ̃_1..φ̃_k].
 """
 
 from __future__ import annotations
@@ -63,9 +68,10 @@ class NullspaceComposition(LeafSystem):
         # Indices into the state vector.
         (
             self._T, self._U, self._MET, self._BAD, self._PHI, self._BEST, self._STALL,
-            self._PHI0, self._STEP,
-        ) = (2 * n + i for i in range(9))  # fmt: skip
-        self._size = 2 * n + 9 + k
+            self._PHI0, self._STEP, self._FAULTS,
+        ) = (2 * n + i for i in range(10))  # fmt: skip
+        self._size = 2 * n + 10 + k
+        self._mid = 0.5 * (kinematics.q_lo + kinematics.q_hi)  # [rad] fallback for a NaN q
         # Optional: a supervisor's step id. A new id restarts the composition from the measured
         # state; a negative id holds it idle (no command computed). Unconnected: always on.
         self._step = self.DeclareVectorInputPort("step", 1)
@@ -82,10 +88,15 @@ class NullspaceComposition(LeafSystem):
             "status", 4 + k, self._calc_status, prerequisites_of_calc={self.xd_ticket()}
         )
 
-    def _fresh(self, context, step: float = -1.0) -> np.ndarray:
+    def _fresh(self, context, step: float = -1.0, previous: np.ndarray | None = None) -> np.ndarray:
+        n = self._n
         x = np.zeros(self._size)
-        q = self._arm_state.Eval(context)[: self._n]
-        x[: self._n] = x[self._n : 2 * self._n] = q
+        q = self._arm_state.Eval(context)[:n]
+        if not np.isfinite(q).all():  # never command from a NaN: last command, or mid-range
+            last = self._mid if previous is None else previous[n : 2 * n]
+            q = np.where(np.isfinite(q), q, np.where(np.isfinite(last), last, self._mid))
+            x[self._FAULTS] = 1 + (0.0 if previous is None else previous[self._FAULTS])
+        x[:n] = x[n : 2 * n] = q
         x[self._T] = context.get_time()
         x[self._PHI] = x[self._BEST] = x[self._PHI0] = math.inf
         x[self._STEP] = step
@@ -103,7 +114,7 @@ class NullspaceComposition(LeafSystem):
             if step < 0:
                 return EventStatus.DidNothing()
             if step != x[self._STEP]:
-                x = self._fresh(context, step)
+                x = self._fresh(context, step, x)
         steps = [port.Eval(context) for port in self._tasks]
         progress = self._progress_of(x)
         q_to = x[n : 2 * n].copy()
@@ -118,6 +129,7 @@ class NullspaceComposition(LeafSystem):
         )
         x[self._PHI], x[self._BEST], x[self._STALL] = progress.phi, progress.best, progress.stall
         x[self._PHI0] = progress.phi_start
+        x[self._FAULTS] = progress.faults
         x[-k:] = [t.normalized for t in steps]
         state.get_mutable_vector().SetFromVector(x)
         return EventStatus.Succeeded()
@@ -131,6 +143,7 @@ class NullspaceComposition(LeafSystem):
             stall=int(x[self._STALL]),
             met=bool(x[self._MET]),
             bad_progress=bool(x[self._BAD]),
+            faults=int(x[self._FAULTS]),
         )
 
     def _calc_desired_state(self, context, output: BasicVector) -> None:
@@ -160,6 +173,7 @@ class NullspaceComposition(LeafSystem):
             "met": bool(x[self._MET]),
             "bad_progress": bool(x[self._BAD]),
             "updates": int(x[self._U]),
+            "faults": int(x[self._FAULTS]),
             "potentials": dict(
                 zip(self.composition.priority, map(float, x[-self._k :]), strict=True)
             ),

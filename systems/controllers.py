@@ -5,10 +5,13 @@
 joint-space controllers such as screw, a 1-vector target angle [rad]; and `grasp`, X_GF, the
 controlled frame F of the held part in the gripper frame G (identity when nothing is held).
 Outputs: `task` (the TaskStep), `command` (its own Δq = J⁺ dx [rad]), `jacobian`,
-`potential` [φ, φ̃] and `converged` (1.0 when met).
+`potential` [φ, φ̃] and `converged` (1.0 when met). A NaN or infinite task gives a zero
+`command` (the composition turns it into no step as well).
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -37,6 +40,8 @@ class ControllerSystem(LeafSystem):
                 "goal", AbstractValue.Make(FrameGoal(np.eye(4)))
             )
         self._grasp = self.DeclareAbstractInputPort("grasp", AbstractValue.Make(RigidTransform()))
+        self._n = n
+        self._scalar_goal = controller.goal_type == "joint" and controller.goal_size == 1
         placeholder = TaskStep(np.zeros((1, n)), np.zeros(1), 0.0, 0.0, False)
         self._task = self.DeclareAbstractOutputPort(
             "task", lambda: AbstractValue.Make(placeholder), self._calc_task
@@ -49,21 +54,23 @@ class ControllerSystem(LeafSystem):
         self.DeclareVectorOutputPort("converged", 1, self._calc_converged)
 
     def _goal_value(self, context):
-        if self.controller.goal_type == "joint":
-            goal = self._goal.Eval(context)
-            return float(goal[0]) if self.controller.goal_size == 1 else goal
-        return self._goal.Eval(context)
+        goal = self._goal.Eval(context)
+        return float(goal[0]) if self._scalar_goal else goal
 
     def _calc_task(self, context, output: AbstractValue) -> None:
-        q = self._arm_state.Eval(context)[: self._kin.num_joints]
+        q = self._arm_state.Eval(context)[: self._n]
         frame = self._kin.frame_state(q, self._grasp.Eval(context))
         output.set_value(self.controller.step(frame, self._goal_value(context)))
 
     def task(self, context) -> TaskStep:
+        """This controller's TaskStep in its (sub)context."""
         return self._task.Eval(context)
 
     def _calc_command(self, context, output: BasicVector) -> None:
         step = self.task(context)
+        if not math.isfinite(np.vdot(step.J, step.J) + np.vdot(step.dx, step.dx)):
+            output.SetFromVector(np.zeros(self._n))
+            return
         output.SetFromVector(damped_pinv(step.J) @ step.dx)
 
     def _calc_jacobian(self, context, output: AbstractValue) -> None:

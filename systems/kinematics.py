@@ -8,6 +8,8 @@ the simulated station), as the `manipulation` package does with its controller p
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydrake.math import RigidTransform
 from pydrake.multibody.tree import JacobianWrtVariable
@@ -17,6 +19,13 @@ from ccb.errors import ControllerError
 from ccb.models.baxter import baxter_control_plant, gripper_frame_name
 
 IK_LIMIT_MARGIN = 0.15  # [rad] an IK solution keeps from every joint limit
+
+
+def _as_slice(index: np.ndarray):
+    """``index`` as a slice when it is a contiguous ascending run, else as is."""
+    if len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
+        return slice(int(index[0]), int(index[0]) + len(index))
+    return index
 
 
 class ArmKinematics:
@@ -36,10 +45,14 @@ class ArmKinematics:
         self._q_index = np.array([j.position_start() for j in joints])
         self._v_index = np.array([j.velocity_start() for j in joints])
         self._q = self.plant.GetPositions(self._context)
+        # Contiguous arm indices (the usual case) slice instead of fancy-indexing.
+        self._q_at = _as_slice(self._q_index)
+        self._v_at = _as_slice(self._v_index)
         self.q_lo = np.array([j.position_lower_limits()[0] for j in joints])  # [rad]
         self.q_hi = np.array([j.position_upper_limits()[0] for j in joints])  # [rad]
         self.v_max = np.array([j.velocity_upper_limits()[0] for j in joints])  # [rad/s]
         self._memo_q = None
+        self._memo_key = b""  # the bytes of the memoised q: a cheap exact comparison
         self._memo: dict = {}
         shoulder = self.plant.GetJointByName(f"{side}_s1").frame_on_parent()
         self.p_WShoulder = shoulder.CalcPoseInWorld(self._context).translation()  # [m]
@@ -61,23 +74,40 @@ class ArmKinematics:
 
     @property
     def num_joints(self) -> int:
+        """The arm's joints (7)."""
         return len(self._q_index)
 
     def _set(self, q: np.ndarray) -> None:
-        if self._memo_q is None or not np.array_equal(q, self._memo_q):
-            self._q[self._q_index] = q
+        q = np.asarray(q, dtype=float)
+        key = q.tobytes()
+        if key != self._memo_key or self._memo_q is None:
+            self._q[self._q_at] = q
             self.plant.SetPositions(self._context, self._q)
-            self._memo_q = np.array(q, dtype=float)
+            self._memo_q = q.copy()
+            self._memo_key = key
             self._memo.clear()
 
     def gripper_pose(self, q: np.ndarray) -> RigidTransform:
         """X_WG of the gripper frame at arm angles q [rad]."""
+        if not np.isfinite(q).all():
+            raise ControllerError("arm angles contain NaN or infinite values")
         self._set(q)
         return self._gripper.CalcPoseInWorld(self._context)
 
     def frame_state(self, q: np.ndarray, X_GF: RigidTransform) -> FrameState:
-        """Pose and spatial Jacobian (rows [ω; v], arm columns) of frame F = G X_GF."""
-        self._set(q)
+        """Pose and spatial Jacobian (rows [ω; v], arm columns) of frame F = G X_GF.
+
+        A NaN or infinite q gives an all-NaN state (Drake refuses such positions), which
+        the controllers pass on and the composer turns into no step.
+        """
+        q = np.asarray(q, dtype=float)
+        if self._memo_q is None or q.tobytes() != self._memo_key:
+            if not math.isfinite(q @ q):
+                nan, n = math.nan, self.num_joints
+                return FrameState(
+                    np.full((3, 3), nan), np.full(3, nan), np.full((6, n), nan), q.copy()
+                )
+            self._set(q)
         key = id(X_GF)
         if (hit := self._memo.get(key)) is not None and hit[0] is X_GF:
             return hit[1]
@@ -91,7 +121,7 @@ class ArmKinematics:
             self._world,
         )
         state = FrameState(
-            X_WF.rotation().matrix(), X_WF.translation(), J[:, self._v_index], self._memo_q
+            X_WF.rotation().matrix(), X_WF.translation(), J[:, self._v_at].copy(), self._memo_q
         )
         self._memo[key] = (X_GF, state)
         return state

@@ -59,10 +59,12 @@ class SupervisorSettings:
     move_timeout: float = 8.0
     compose_updates: int = 300  # T of the compose step
     gripper_time: float = 0.4  # [s] for the fingers to open or close
-    pre_grasp: float = 0.06  # [m] back-off along the gripper's approach axis
-    lift: float = 0.15  # [m] post-grasp lift, world up
+    pre_grasp: float = 0.10  # [m] back-off along the gripper's approach axis
+    lift: float = 0.15  # [m] post-grasp lift, world up, at least
     ready: float = 0.06  # [m] the held part's site above its target site
-    transit: float = 0.10  # [m] moves arrive from this much higher
+    transit: float = 0.10  # [m] moves arrive from this much higher, at least
+    clearance: float = 0.05  # [m] a carried part's bottom above the tallest standing part
+    approach_steps: int = 4  # IK waypoints from the pre-grasp down to the grasp
     retreat: float = 0.10  # [m] after releasing a connected part
     grasp_tolerance: float = 0.01  # [m] gripper frame to grasp frame, to close on the part
     max_connect_attempts: int = 3
@@ -80,6 +82,7 @@ class ConnectRecord:
     composition: str
     p_hat: float | None
     attempts: list = field(default_factory=list)
+    selection_s: float | None = None  # [s] choosing the composition (online: its walkouts)
 
 
 @dataclass
@@ -102,6 +105,9 @@ class SupervisorState:
     retreating: bool = False  # the back-off after a connect action
     grasp_q: object = None  # [rad] the IK solution of the coming grasp, planned at pre-grasp
     waypoints: list = field(default_factory=list)  # [rad] joint goals left in this move
+    start_error: tuple = (0.0, 0.0)  # ([m], [rad]) off the ready pose as compose starts
+    ranked: dict = field(default_factory=dict)  # str(action) -> online ranking, best first
+    carry_z: float = 0.0  # [m] the gripper's height, at least, while carrying (world z)
     done: bool = False
     success: bool = False
     failure: str = ""
@@ -112,11 +118,15 @@ class Supervisor(LeafSystem):
     """Steps a plan's temporal graphs, choosing which composition drives the arm and how."""
 
     def __init__(
-        self, station, plan, basis, ranked, slots, kinematics, settings=None, switch_indices=None
-    ):
+        self, station, plan, basis, ranked, slots, kinematics, settings=None, switch_indices=None,
+        selector=None,
+    ):  # fmt: skip
         """`ranked[action]`: the action's compositions best first, with their p̂;
         `slots`: composition -> the index of the NullspaceComposition driving it (0 = pose);
-        `switch_indices[slot]`: the PortSwitch input port that slot's command arrives on."""
+        `switch_indices[slot]`: the PortSwitch input port that slot's command arrives on;
+        `selector(action, q, X_WS)`: online selection at a connect action's first attempt,
+        from arm angles q [rad] and the target site's pose X_WS, returning (ranked, seconds)
+        (None: `ranked`, a lookup)."""
         super().__init__()
         self.set_name("supervisor")
         self.settings = s = settings or SupervisorSettings()
@@ -125,11 +135,18 @@ class Supervisor(LeafSystem):
         self._plan = list(plan.actions)
         self._basis = basis
         self._ranked = ranked
+        self._selector = selector
         self._slots = slots
         self._kin = kinematics
         self._controllers = {}
         self._switch = list(switch_indices or [i + 1 for i in range(len(slots))])
         self._side = "right"
+        # While carrying, the gripper stays at least `carry_z` high: its height at the grasp
+        # plus the tallest free part's grasp height plus `clearance`, so that the carried
+        # part's bottom clears every part standing on the table (a table leg carried 0.15 m
+        # up swept the standing legs over).
+        tallest = max((self._grasp_height(p.name) for p in self._spec.free_parts), default=0.0)
+        self._tallest = tallest + s.clearance  # [m] a carry's rise above the grasp
         self._joints = [self._plant.GetJointByName(n) for n in arm_joint_names(self._side)]
         self._gripper_frame = station.gripper_frame(self._side)
         self._plant_context = self._plant.CreateDefaultContext()
@@ -329,8 +346,21 @@ class Supervisor(LeafSystem):
         obj = action.args[0]
         X_GF = RigidTransform()
         if target == "grasp" and s.grasp_q is not None:
-            s.slot, s.X_GF, s.goals = self._slots[JOINT], RigidTransform(), {"joint": s.grasp_q}
-            s.grasp_q, s.waypoints = None, []
+            # Down the approach through IK waypoints, near a straight line: the fingers clear
+            # a table leg by 7 mm a side, and one joint-space step swung them into it.
+            X = self._frame(obj, "grasp")
+            # Each is solved from the one before (the grasp planned at the pre-grasp may lie
+            # on another IK branch, and the swing between branches swept the leg over).
+            path, q_prev = [], q
+            for k in range(self.settings.approach_steps - 1, -1, -1):
+                back = k * self.settings.pre_grasp / self.settings.approach_steps
+                q_k = self._kin.solve_ik(X.multiply(RigidTransform([0.0, 0.0, -back])), q_prev)
+                if q_k is not None and np.max(np.abs(q_k - q_prev)) < 0.5:  # [rad] same branch
+                    path, q_prev = [*path, q_k], q_k
+                elif k == 0:
+                    path.append(s.grasp_q)  # the grasp planned at the pre-grasp
+            s.slot, s.X_GF, s.goals = self._slots[JOINT], RigidTransform(), {"joint": path[0]}
+            s.grasp_q, s.waypoints = None, path[1:]
             return
         if target in ("pre_grasp", "grasp"):
             X = self._frame(obj, "grasp")
@@ -367,14 +397,23 @@ class Supervisor(LeafSystem):
         R_WF = self._gripper().multiply(X_GF).rotation().matrix()
         X_WG = RigidTransform(goal.nearest(R_WF)).multiply(X_GF.inverse())
         # Arrive from above: first to the pose `transit` higher, then down to it, both on one
-        # IK branch, so the fingers and the held part do not sweep the table's parts.
-        above = RigidTransform(X_WG.rotation(), X_WG.translation() + [0, 0, self.settings.transit])
-        q_above = self._kin.solve_ik(above, q)
-        q_goal = self._kin.solve_ik(X_WG, q if q_above is None else q_above)
+        # IK branch, so the fingers and the held part do not sweep the table's parts. A
+        # carried part first rises straight up to, and arrives from, `carry_z` (see __init__).
+        path = []
+        z_min = s.carry_z if s.holding else -np.inf
+        X_now = self._gripper()
+        if X_now.translation()[2] < z_min - 0.01:
+            p_up = np.r_[X_now.translation()[:2], z_min]
+            if (q_up := self._kin.solve_ik(RigidTransform(X_now.rotation(), p_up), q)) is not None:
+                path, q = [q_up], q_up
+        z_above = max(X_WG.translation()[2] + self.settings.transit, z_min)
+        above = RigidTransform(X_WG.rotation(), np.r_[X_WG.translation()[:2], z_above])
+        if (q_above := self._kin.solve_ik(above, q)) is not None:
+            path, q = [*path, q_above], q_above
+        q_goal = self._kin.solve_ik(X_WG, q)
         if q_goal is not None and JOINT in self._slots:
             s.slot, s.X_GF = self._slots[JOINT], RigidTransform()
-            s.goals = {"joint": q_goal if q_above is None else q_above}
-            s.waypoints = [] if q_above is None else [q_goal]
+            s.goals, s.waypoints = {"joint": [*path, q_goal][0]}, [*path, q_goal][1:]
         else:
             self._log(context, s, "no IK solution: moving by the pose controller")
             s.slot, s.X_GF, s.goals = self._slots[POSE], X_GF, {"pose": goal}
@@ -387,16 +426,20 @@ class Supervisor(LeafSystem):
         self._move_to(context, s, FrameGoal(X_up.GetAsMatrix4()), RigidTransform(), q, True)
 
     def _composition_for(self, s, action) -> tuple[Composition, float | None]:
-        ranked = self._ranked[action.name]
+        ranked = s.ranked.get(str(action)) or self._ranked[action.name]
         k = s.attempt if self.settings.retry == "next" else 0
         return ranked[min(k, len(ranked) - 1)]
 
     def _start_compose(self, s, action, q) -> None:
-        composition, p_hat = self._composition_for(s, action)
         c = self._connection(action)
+        X_WT = self._frame(c.target, c.target_site)
+        selection_s = None
+        if s.attempt == 0 and self._selector is not None:
+            s.ranked = {**s.ranked}
+            s.ranked[str(action)], selection_s = self._selector(action, q, X_WT)
+        composition, p_hat = self._composition_for(s, action)
         s.slot = self._slots[composition]
         s.X_GF = self._site_in_gripper(c.part, c.part_site)
-        X_WT = self._frame(c.target, c.target_site)
         goals = {}
         for name in composition.priority:
             controller = self._controller(name)
@@ -408,10 +451,31 @@ class Supervisor(LeafSystem):
             else:
                 goals[name] = FrameGoal(X_WT.GetAsMatrix4(), c.angles)
         s.goals = goals
+        s.start_error = self._ready_error(X_WT, s.X_GF, c.angles)
         if s.attempt == 0:  # the first attempt of this connect action
             s.connects.append(
-                ConnectRecord(str(action), c.part, c.target, composition.label, p_hat)
+                ConnectRecord(
+                    str(action), c.part, c.target, composition.label, p_hat, [], selection_s
+                )
             )
+
+    def _ready_error(self, X_WT: RigidTransform, X_GF: RigidTransform, angles) -> tuple:
+        """([m], [rad]) between the held site and the ideal ready pose as the composition
+        starts: the tracking error the walkouts' `ready` starts model."""
+        X_WF = self._gripper().multiply(X_GF)
+        X_ready = X_WT.multiply(RigidTransform([0.0, 0.0, self.settings.ready]))
+        X_goal = RigidTransform(
+            FrameGoal(X_ready.GetAsMatrix4(), angles).nearest(X_WF.rotation().matrix())
+        )
+        X_err = X_goal.InvertAndCompose(X_WF)
+        angle = X_err.rotation().ToAngleAxis().angle()
+        return float(np.linalg.norm(X_err.translation())), float(angle)
+
+    def _grasp_height(self, part: str) -> float:
+        """[m] the grasp frame's height above the table when `part` rests upright."""
+        body = self._station.part_body(part)
+        X_PG = self._plant.GetFrameByName("grasp", body.model_instance()).GetFixedPoseInBodyFrame()
+        return float(X_PG.translation()[2]) + self._spec.part(part).rest_height
 
     def _controller(self, name):
         if name not in self._controllers:
@@ -434,6 +498,7 @@ class Supervisor(LeafSystem):
                 return False, True
             s.welds = s.welds | {f"grasp/{self._side}/{obj}"}
             s.holding = obj
+            s.carry_z = float(self._gripper().translation()[2]) + self._tallest
             return True, False
         status = self._status_of(context, s.slot)
         if step.kind == "move":
@@ -445,7 +510,7 @@ class Supervisor(LeafSystem):
                 return True, False
             if status[2] or elapsed > cfg.move_timeout:
                 self._log(context, s, f"{step.text} did not converge")
-                if action.name == "pick-up":
+                if action.name == "pick-up" and not (s.holding and self._in_hand(s.holding)):
                     self._recover_pickup(context, s, action.args[0], q)
                     return False, True
                 return True, False  # a ready pose near enough: let compose try
@@ -476,6 +541,8 @@ class Supervisor(LeafSystem):
                 "distance_m": float(check.distance),
                 "reason": check.reason,
                 "updates": int(s.goals.get("_updates", 0)),
+                "start_error_m": round(s.start_error[0], 5),
+                "start_error_rad": round(s.start_error[1], 5),
                 "t": round(context.get_time(), 3),
             }
         )

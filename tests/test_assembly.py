@@ -15,7 +15,7 @@ from ccb.cli import main
 from ccb.diagrams.assembly import Fault, run_trial
 from ccb.diagrams.scenario import load_scenario
 from ccb.diagrams.trials import run_trials
-from ccb.errors import ExecutionError, PlanningError
+from ccb.errors import PlanningError
 from ccb.estimates import default_estimates_path, load_estimates
 from ccb.models.furniture import load_furniture
 from ccb.pddl import plan
@@ -81,14 +81,6 @@ def test_table_assembles(tmp_path):
     assert len(trial["plan"]) == 8
 
 
-DROP_XFAIL = (
-    "The drop is detected ('column left the hand') and the pick-up restarts, but the dropped "
-    "column falls over, and a lying part has no top-down grasp: the re-grasp closes on "
-    "nothing or finds no IK solution ('column could not be picked up'). Recovering a lying "
-    "part needs another grasp (future work)."
-)
-
-
 def bump_and_check(trial) -> None:
     first = trial["connects"][0] if trial["connects"] else None
     assert first and first["attempts"], (trial["failure"], events(trial))
@@ -107,17 +99,43 @@ def test_a_bumped_part_fails_to_connect_and_the_retry_connects(estimates):
     bump_and_check(trial)
 
 
-@pytest.mark.xfail(strict=False, reason=DROP_XFAIL)
-def test_a_dropped_part_is_picked_up_again(estimates):
-    trial = run_trial(
-        load_scenario(furniture="swivel_chair", seed=0),
-        estimates,
-        faults=[Fault("(insert column base) compose", "drop")],
-    )
+def chair_with(estimates, *faults):
+    return run_trial(load_scenario(furniture="swivel_chair", seed=0), estimates, faults=faults)
+
+
+def test_a_part_dropped_in_transport_is_picked_up_again(estimates):
+    # The seat lands flat, where a top-down grasp can take it again.
+    trial = chair_with(estimates, Fault("(insert seat column) move ready", "drop"))
     log = events(trial)
-    assert "column left the hand" in log, log
-    dropped = log.index("column left the hand")
-    assert "(pick-up column) gripper_close" in log[dropped:], log
+    assert "seat left the hand" in log, log
+    dropped = log.index("seat left the hand")
+    assert "(pick-up seat) gripper_close" in log[dropped:], log
+    assert_assembled(trial, "swivel_chair")
+
+
+def test_a_dropped_part_that_falls_over_ends_in_a_reported_failure(estimates):
+    # The column topples; a lying part has no top-down grasp, so the bounded pick-ups run out.
+    trial = chair_with(estimates, Fault("(insert column base) move ready", "drop"))
+    assert "column left the hand" in events(trial)
+    assert not trial["success"]
+    assert trial["failure"] == "column could not be picked up", trial["failure"]
+    assert trial["sim_s"] < 400.0  # ended by the supervisor, not by the time-out
+
+
+def test_a_part_knocked_out_of_place_is_grasped_where_it_now_is(estimates):
+    # Knocked 4 cm while the gripper heads for its pre-grasp: the grasp's approach is planned
+    # from the perceived pose when it starts, so it goes to the part's new place.
+    knock = Fault("(pick-up seat) move pre_grasp", "knock", 0.04, part="seat")
+    trial = chair_with(estimates, knock)
+    assert [f["kind"] for f in trial["faults"]] == ["knock"]
+    assert not any("closed on nothing" in e or "left the hand" in e for e in events(trial))
+    assert_assembled(trial, "swivel_chair")
+
+
+def test_a_grasp_that_closes_on_nothing_is_detected_and_retried(estimates):
+    trial = chair_with(estimates, Fault("(pick-up seat) gripper_close", "knock", 0.10, part="seat"))
+    log = events(trial)
+    assert "the grasp closed on nothing (seat not at the fingers)" in log, log
     assert_assembled(trial, "swivel_chair")
 
 
@@ -148,7 +166,8 @@ def other_basis(text: str) -> str:
         (["swivel_chair", "--seed", "-1"], "non-negative"),
         (["swivel_chair", "--method", "guess"], "invalid choice"),
         (["swivel_chair", "--retry", "never"], "invalid choice"),
-        (["swivel_chair", "--method", "online"], "--method online is not implemented yet"),
+        (["swivel_chair", "--method", "online", "--estimates", "X"], "takes no --estimates"),
+        (["swivel_chair", "--bump", "-0.1"], "non-negative angle"),
         (["swivel_chair", "--estimates", "/nonexistent.json"], "does not exist"),
         (["swivel_chair", "--estimates", "TRUNCATED"], "estimates file"),
         (["swivel_chair", "--estimates", "OTHER_BASIS"], "another basis"),
@@ -201,9 +220,22 @@ def test_an_unsolvable_goal_is_a_planning_error():
         plan(load_furniture("swivel_chair"), goal=[("seat", "base")])
 
 
-def test_online_selection_is_not_there_yet():
-    with pytest.raises(ExecutionError, match="not implemented yet"):
-        run_trials("swivel_chair", 1, 0, method="online", progress=False)
+def test_online_selection_walks_out_every_composition_at_each_connect():
+    report = run_trials("swivel_chair", 1, 0, method="online", progress=False)
+    (trial,) = report["trials"]
+    assert_assembled(trial, "swivel_chair")
+    assert trial["method"] == "online"
+    for c in trial["connects"]:
+        assert c["composition"] in ("rot ◁ pos", "pos ◁ rot")
+        assert 0.0 < c["selection_s"] < 30.0  # two dynamic walkouts, not a lookup
+        assert 0.0 <= c["p_hat"] <= 1.0  # the chosen composition's online score
+    assert trial["selection_s"] == pytest.approx(sum(c["selection_s"] for c in trial["connects"]))
+
+
+def test_estimates_selection_is_timed_per_action(chair):
+    for c in chair["connects"]:
+        assert 0.0 < c["selection_s"] < 1e-3  # [s] a lookup
+    assert chair["selection_s"] < 1e-3
 
 
 def test_resume_runs_only_the_missing_trials(tmp_path, monkeypatch, capsys):

@@ -65,14 +65,18 @@ def test_rotation_error_is_the_angle_axis_of_the_relative_rotation():
 
 def _single_controller_rate(name: str, n: int = 50) -> float:
     action = "screw" if name == "screw" else "insert"
+    # The controller's own convergence, T = 300 updates, on the arm's kinematics: in the
+    # dynamic plant the immovable target blocks most approaches from uniform starts, which is
+    # the compositions' estimates' business (Tables I and II), not the controller's.
     config = WalkoutConfig(
-        furniture="table" if action == "screw" else "swivel_chair", action=action
-    )  # the dynamic walkout plant, T = 300 updates
+        furniture="table" if action == "screw" else "swivel_chair", action=action,
+        fidelity="kinematic",
+    )  # fmt: skip
     worker = WalkoutWorker(config, controllers={name: _basis_controller(name)})
     results = [worker.run(Composition((name,)), i, seed=7) for i in range(n)]
     assert not [r.error for r in results if r.outcome == Outcome.FAILED]
     rate = float(np.mean([r.outcome == Outcome.MET for r in results]))
-    print(f"{name}: {rate:.2f} of {n} dynamic walkouts met")
+    print(f"{name}: {rate:.2f} of {n} kinematic walkouts met")
     return rate
 
 

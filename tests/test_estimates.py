@@ -224,13 +224,14 @@ def test_best_is_precomputed():
 
 def test_summary_dict_shape():
     s = table().summary_dict()
-    assert list(s)[:8] == [
+    assert list(s)[:9] == [
         "action",
         "method",
         "fidelity",
         "steps",
         "seed",
         "walkouts_per_composition",
+        "starts",
         "seconds",
         "estimates",
     ]

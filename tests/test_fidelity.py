@@ -1,7 +1,15 @@
-"""Dynamic and kinematic walkouts are two real code paths that must agree on insert."""
+"""Dynamic and kinematic walkouts are two real code paths that must agree on insert, and
+the reduced plant a dynamic walkout runs is exactly the full one where it matters."""
+
+import numpy as np
+import pytest
+from pydrake.geometry import Role
 
 from ccb.basis import default_basis
+from ccb.composition import Composition
 from ccb.diagrams.runner import estimate
+from ccb.diagrams.walkout import WalkoutConfig, WalkoutWorker
+from ccb.errors import ControllerError
 
 
 def test_dynamic_and_kinematic_insert_estimates_agree_within_their_intervals():
@@ -18,3 +26,44 @@ def test_dynamic_and_kinematic_insert_estimates_agree_within_their_intervals():
         k = kinematic[label]
         print(f"{label}: dynamic {d.p_hat:.3f} {d.ci95}, kinematic {k.p_hat:.3f} {k.ci95}")
         assert d.ci95[0] <= k.p_hat <= d.ci95[1] and k.ci95[0] <= d.p_hat <= k.ci95[1]
+
+
+def test_the_reduced_run_plant_has_the_full_plants_kinematics_inertia_and_contact_geometry():
+    """A run folds the static links into the base and drops what nothing can touch: the arm,
+    its mass matrix and every geometry that can meet another stay exactly as in the full
+    (sampler's) plant."""
+    worker = WalkoutWorker(WalkoutConfig())
+    run = worker._simulation(Composition.parse("pos ◁ rot"))
+    full, reduced = (worker._checker, worker._checker_context), (run.diagram, run.context)
+    assert reduced[0].plant.num_bodies() < full[0].plant.num_bodies()
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        q = rng.uniform(worker.kinematics.q_lo, worker.kinematics.q_hi)
+        X_WT = worker._target_pose(q)
+        seen = []
+        for d, context in (full, reduced):
+            plant_context = d.plant.GetMyMutableContextFromRoot(context)
+            d.plant.SetPositions(plant_context, d.arm, q)
+            d.set_target_pose(plant_context, X_WT)
+            query = d.GetOutputPort("query_object").Eval(context)
+            inspector = query.inspector()
+            poses = sorted(
+                tuple(query.GetPoseInWorld(g).GetAsMatrix34().ravel().round(9))
+                for g in inspector.GetAllGeometryIds(Role.kProximity)
+                if not d.plant.IsAnchored(d.plant.GetBodyFromFrameId(inspector.GetFrameId(g)))
+                or d.plant.GetBodyFromFrameId(inspector.GetFrameId(g)).model_instance() != d.arm
+            )  # the moving robot geometry, the held part and the target
+            gripper = d.plant.GetFrameByName("right_gripper", d.arm)
+            seen.append((gripper.CalcPoseInWorld(plant_context).GetAsMatrix4(), poses,
+                         d.plant.CalcMassMatrix(plant_context)))  # fmt: skip
+        (X_a, poses_a, M_a), (X_b, poses_b, M_b) = seen
+        np.testing.assert_allclose(X_a, X_b, atol=1e-12)
+        np.testing.assert_allclose(M_a, M_b, atol=1e-10)
+        assert len(poses_a) == len(poses_b) > 0
+        np.testing.assert_allclose(np.array(poses_a), np.array(poses_b), atol=1e-8)
+
+
+def test_the_walkout_time_step_divides_the_update_period():
+    WalkoutConfig(time_step=0.01).validate()
+    with pytest.raises(ControllerError, match="must divide the controller period"):
+        WalkoutConfig(time_step=0.02).validate()

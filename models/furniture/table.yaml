@@ -12,6 +12,9 @@ parts:
   - {name: leg1, fixed: false, grip_width: 0.034, footprint_radius: 0.035, rest_height: 0.0}
   - {name: leg2, fixed: false, grip_width: 0.034, footprint_radius: 0.035, rest_height: 0.0}
   - {name: leg3, fixed: false, grip_width: 0.034, footprint_radius: 0.035, rest_height: 0.0}
+# interchangeable: identical parts, labelled nearest the jig first when placed.
+interchangeable:
+  - [leg0, leg1, leg2, leg3]
 connections:
   - {part: leg0, target: top, action: screw, part_site: leg0-top____conn_site1, target_site: top-leg0____conn_site1}
   - {part: leg1, target: top, action: screw, part_site: leg1-top____conn_site2, target_site: top-leg1____conn_site2}
