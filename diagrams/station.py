@@ -206,6 +206,9 @@ def build_station(scenario: Scenario | None = None, meshcat=None) -> Station:
     return station
 
 
+PLACEMENT_RESTARTS = 20  # whole draws before a placement is given up
+
+
 def sample_placement(
     spec: FurnitureSpec,
     scenario: Scenario,
@@ -225,7 +228,28 @@ def sample_placement(
     rng = np.random.default_rng(scenario.seed)
     p = scenario.placement
     anchors = anchors or {}
-    half_table = np.asarray(table_half_extents)
+    for _ in range(PLACEMENT_RESTARTS):  # a crowded draw starts over, from the same stream
+        poses = _place_all(spec, scenario, rng, anchors, np.asarray(table_half_extents))
+        if poses is not None:
+            break
+    else:
+        raise ScenarioError(
+            f"cannot place the parts of {spec.name!r} without overlap in {PLACEMENT_RESTARTS} "
+            f"draws of {p.max_tries} tries per part; widen the placement bounds"
+        )
+    if spec.fixed_parts:  # identical parts take the sampled poses nearest the jig first
+        jig = poses[spec.fixed_parts[0].name].translation()[:2]
+        for group in spec.interchangeable:
+            by_distance = sorted(
+                (poses[n] for n in group), key=lambda X: np.linalg.norm(X.translation()[:2] - jig)
+            )
+            poses.update(zip(group, by_distance, strict=True))
+    return poses
+
+
+def _place_all(spec, scenario, rng, anchors, half_table) -> dict[str, RigidTransform] | None:
+    """One draw of every part's pose (see `sample_placement`); None if one does not fit."""
+    p = scenario.placement
     table_xy = np.array([scenario.work_table_x, 0.0])
     placed: list[tuple[np.ndarray, float]] = []
     poses = {}
@@ -246,20 +270,10 @@ def sample_placement(
             ):
                 break
         else:
-            raise ScenarioError(
-                f"cannot place part {part.name!r} without overlap in {p.max_tries} tries; "
-                "widen the placement bounds"
-            )
+            return None
         placed.append((xy, r))
         z = scenario.work_table_height + part.rest_height
         poses[part.name] = RigidTransform(RollPitchYaw(0, 0, yaw), [xy[0], xy[1], z])
-    if spec.fixed_parts:  # identical parts take the sampled poses nearest the jig first
-        jig = poses[spec.fixed_parts[0].name].translation()[:2]
-        for group in spec.interchangeable:
-            by_distance = sorted(
-                (poses[n] for n in group), key=lambda X: np.linalg.norm(X.translation()[:2] - jig)
-            )
-            poses.update(zip(group, by_distance, strict=True))
     return poses
 
 
