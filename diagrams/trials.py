@@ -122,7 +122,7 @@ def run_trials(
                 row = run_trial(
                     scenario, estimates, basis, settings,
                     record=record if s == seed else None, max_sim_s=max_sim_s,
-                    faults=_bumps(plan, bump, s), method=method,
+                    faults=_bumps(basis, plan, bump, s), method=method,
                 )  # fmt: skip
             except RuntimeError as e:  # Drake's (a solver failure); the trials so far are kept
                 first = (str(e).strip().splitlines() or [type(e).__name__])[0].split(". ")[0]
@@ -150,13 +150,13 @@ def _check_int(name: str, value, low: int) -> None:
         raise ScenarioError(f"{name} must be a {kind} integer, not {value!r}")
 
 
-def _bumps(plan, bump: float, seed: int) -> list:
+def _bumps(basis, plan, bump: float, seed: int) -> list:
     """One seeded bump per connect action, as its first composition starts."""
     from ccb.diagrams.assembly import Fault
 
     if bump == 0.0:
         return []
-    connects = [a for a in plan.actions if a.name in default_basis().connect_actions]
+    connects = [a for a in plan.actions if a.name in basis.connect_actions]
     return [
         Fault(f"{a} compose", "bump", bump, seed=1000 * seed + k) for k, a in enumerate(connects)
     ]

@@ -146,7 +146,7 @@ class Supervisor(LeafSystem):
         # part's bottom clears every part standing on the table (a table leg carried 0.15 m
         # up swept the standing legs over).
         tallest = max((self._grasp_height(p.name) for p in self._spec.free_parts), default=0.0)
-        self._tallest = tallest + s.clearance  # [m] a carry's rise above the grasp
+        self._carry_rise = tallest + s.clearance  # [m] a carry's rise above the grasp
         self._joints = [self._plant.GetJointByName(n) for n in arm_joint_names(self._side)]
         self._gripper_frame = station.gripper_frame(self._side)
         self._plant_context = self._plant.CreateDefaultContext()
@@ -435,8 +435,8 @@ class Supervisor(LeafSystem):
         X_WT = self._frame(c.target, c.target_site)
         selection_s = None
         if s.attempt == 0 and self._selector is not None:
-            s.ranked = {**s.ranked}
-            s.ranked[str(action)], selection_s = self._selector(action, q, X_WT)
+            ranked, selection_s = self._selector(action, q, X_WT)
+            s.ranked = {**s.ranked, str(action): ranked}  # new: the state is copied shallowly
         composition, p_hat = self._composition_for(s, action)
         s.slot = self._slots[composition]
         s.X_GF = self._site_in_gripper(c.part, c.part_site)
@@ -498,7 +498,7 @@ class Supervisor(LeafSystem):
                 return False, True
             s.welds = s.welds | {f"grasp/{self._side}/{obj}"}
             s.holding = obj
-            s.carry_z = float(self._gripper().translation()[2]) + self._tallest
+            s.carry_z = float(self._gripper().translation()[2]) + self._carry_rise
             return True, False
         status = self._status_of(context, s.slot)
         if step.kind == "move":
