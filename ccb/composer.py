@@ -25,15 +25,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ccb import nullspace_kernel
 from ccb.controllers import TaskStep
 from ccb.nullspace import (
     DEFAULT_DAMPING,
     DEFAULT_THRESHOLD,
-    _eye,
     _levels,
     _NonFinite,
-    _sns,
-    _solver,
+    _settings,
     step_bounds,
 )
 
@@ -82,34 +81,49 @@ class Composer:
         self._mid = 0.5 * (self.q_lo + self.q_hi)
         self._half = 0.5 * (self.q_hi - self.q_lo)
         n = len(self.q_lo)
-        self._eye = _eye(n)  # cached, so compose recognises the centring task as J = I
-        # The constant parts of step_bounds, checked once (same floating-point operations).
+        # The constant parts of step_bounds, checked once, and the centring gain, for the
+        # kernel (same floating-point operations as step_bounds).
         step_bounds(self._mid, self.q_lo, self.q_hi, self.v_max, s.period, s.margin)
-        self._reach = self.v_max * s.period  # [rad] per update
-        self._neg_reach = -self._reach
-        self._lo_in = self.q_lo + s.margin  # [rad]
-        self._hi_in = self.q_hi - s.margin  # [rad]
-        self._centre_gain = -s.centering * self._half  # [rad]
-        self._solve = _solver(s.formula, DEFAULT_DAMPING, DEFAULT_THRESHOLD)
+        reach = self.v_max * s.period  # [rad] per update
+        self._limits = np.array(  # the layout of nullspace_kernel.composer_step
+            [
+                -np.broadcast_to(reach, (n,)),
+                np.broadcast_to(reach, (n,)),
+                self.q_lo + s.margin,  # [rad]
+                self.q_hi - s.margin,  # [rad]
+                self._mid,
+                self._half,
+                -s.centering * self._half,  # [rad]
+            ]
+        )
+        self._settings = _settings(s.formula, DEFAULT_DAMPING, DEFAULT_THRESHOLD)
         self._zero = np.zeros(n)
         self._zero.flags.writeable = False
+        # Load the compiled kernel now (~0.3 s from numba's disk cache, once per process), so
+        # that the first update is not an outlier; the arguments' types are an update's.
+        rows = np.array([0, 1], dtype=np.int64)
+        nullspace_kernel.composer_step(
+            self._mid,
+            self._limits,
+            s.centering > 0,
+            np.zeros((1, n)),
+            np.zeros(1),
+            rows,
+            *self._settings,
+        )
 
     def _compose(self, steps: list[TaskStep], q: np.ndarray):
         """The SNS-composed step [rad] (``compose`` with ``step_bounds``), or None when a
         task or q is NaN or infinite."""
+        q = np.asarray(q, dtype=float)
         if not math.isfinite(q @ q):
             return None
-        lo = np.maximum(self._neg_reach, np.minimum(0.0, self._lo_in - q))
-        hi = np.minimum(self._reach, np.maximum(0.0, self._hi_in - q))
-        tasks = [(t.J, t.dx) for t in steps]
-        if self.settings.centering > 0:
-            u = (q - self._mid) / self._half
-            tasks.append((self._eye, self._centre_gain * u**3))
         try:
-            levels = _levels(tasks)
+            J, dx, rows = _levels([(t.J, t.dx) for t in steps])
         except _NonFinite:
             return None
-        return _sns(levels, lo, hi, self._solve).dq
+        centre = self.settings.centering > 0  # the centring task J = I, appended by the kernel
+        return nullspace_kernel.composer_step(q, self._limits, centre, J, dx, rows, *self._settings)
 
     def step(self, steps: list[TaskStep], q_cmd: np.ndarray, progress: Progress) -> np.ndarray:
         """The joint step [rad] from the commanded q_cmd; updates `progress` in place.
@@ -120,11 +134,12 @@ class Composer:
         s = self.settings
         phi = float(sum(t.normalized for t in steps))
         met = all(t.met for t in steps)
-        dq = self._zero
+        dq, dq2 = self._zero, 0.0  # dq2 = ‖dq‖² [rad²]
         if not met and not progress.bad_progress:
             dq = self._compose(steps, q_cmd)
-            if dq is None or not math.isfinite(dq @ dq):
-                dq = self._zero
+            dq2 = math.inf if dq is None else float(dq @ dq)
+            if not math.isfinite(dq2):
+                dq, dq2 = self._zero, 0.0
                 progress.faults += 1
         progress.updates += 1
         if progress.updates == 1:
@@ -133,7 +148,7 @@ class Composer:
             progress.best, progress.stall = phi, 0
         else:
             progress.stall += 1
-        stuck = progress.stall >= s.window or math.sqrt(dq @ dq) < s.min_step
+        stuck = progress.stall >= s.window or math.sqrt(dq2) < s.min_step
         progress.phi, progress.met = phi, met
         progress.bad_progress = progress.bad_progress or (not met and stuck)
         return dq.copy() if dq is self._zero else dq

@@ -102,20 +102,44 @@ class FrameGoal:
         """The one goal pose (4x4) this goal allows that is nearest to orientation R_WF."""
         if self.angles is None:
             return self.X_WG
-        R_GF = self.X_WG[:3, :3].T @ R_WF
-        yaw = math.atan2(R_GF[1, 0], R_GF[0, 0])
-        if not self.angles:
-            return self._about_z(yaw)
-        best, error = 0, math.inf  # the first nearest allowed angle, as min() picks it
+        return self._turned(self._yaw_of(R_WF) if not self.angles else self._nearest_angle(R_WF))
+
+    def _yaw_of(self, R_WF: np.ndarray) -> float:
+        """The yaw [rad] of R_WF about the goal's z axis: atan2 of R_GF's first column."""
+        c0, c1 = (R_WF[:, 0] @ self.X_WG[:3, :2]).tolist()  # R_GF[0, 0], R_GF[1, 0]
+        return math.atan2(c1, c0)
+
+    def _nearest_angle(self, R_WF: np.ndarray) -> int:
+        """The index of the first nearest allowed angle (as min() picks it)."""
+        yaw = self._yaw_of(R_WF)
+        best, error = 0, math.inf
         for i, a in enumerate(self._radians()):
             e = abs(math.remainder(yaw - a, 2 * math.pi))
             if e < error:
                 best, error = i, e
-        cache = self.__dict__.setdefault("_turned", {})  # allowed turns are fixed: reuse
-        if (X := cache.get(best)) is None:
-            X = cache[best] = self._about_z(self._radians()[best])
+        return best
+
+    def _turned(self, which) -> np.ndarray:
+        """X_WG turned about its z axis: by allowed angle number `which` (an int, cached,
+        read-only; the allowed turns are fixed) or by a yaw [rad] (a float)."""
+        if isinstance(which, float):
+            return self._about_z(which)
+        cache = self.__dict__.setdefault("_turned_poses", {})
+        if (X := cache.get(which)) is None:
+            X = cache[which] = self._about_z(self._radians()[which])
             X.flags.writeable = False
         return X
+
+    def _nearest_rotation(self, R_WF: np.ndarray) -> np.ndarray:
+        """The rotation (3x3, contiguous) of `nearest(R_WF)`, for a goal with allowed angles
+        or an exact one."""
+        key = -1 if self.angles is None else self._nearest_angle(R_WF)
+        cache = self.__dict__.setdefault("_turned_rotations", {})
+        if (R := cache.get(key)) is None:
+            X = self.X_WG if key < 0 else self._turned(key)
+            R = cache[key] = np.ascontiguousarray(X[:3, :3])
+            R.flags.writeable = False
+        return R
 
     def _radians(self) -> list[float]:
         if (r := self.__dict__.get("_rad")) is None:
@@ -144,12 +168,12 @@ class FrameGoal:
                 w = angle / s * axis
             P = R_WG[:, :2].T  # only the two rotations that tilt z matter
             return P @ w, P @ J_w
-        return rotation_error(R_WF, self.nearest(R_WF)[:3, :3]), J_w
+        return rotation_error(R_WF, self._nearest_rotation(R_WF)), J_w
 
 
-def _capped(v: np.ndarray, cap: float) -> np.ndarray:
-    norm = math.sqrt(float(v @ v))
-    return v * (cap / norm) if norm > cap else v
+def _gain_step(e: np.ndarray, size: float, gain: float, cap: float) -> np.ndarray:
+    """gain · e, shortened to length `cap` if longer; `size` is ‖e‖ (already known)."""
+    return e * (cap / size if gain * size > cap else gain)
 
 
 def rotation_error(R_WF: np.ndarray, R_WGoal: np.ndarray) -> np.ndarray:
@@ -180,7 +204,7 @@ class PositionController(Controller):
         """Move the frame's origin towards the goal position: dx [m] along e, capped."""
         e = FrameGoal.of(goal).p - frame.p_WF
         dist = math.sqrt(float(e @ e))
-        dx = _capped(self.gain * e, self.max_step)
+        dx = _gain_step(e, dist, self.gain, self.max_step)
         n = (dist / self.tolerance) ** 2
         return TaskStep(frame.J_WF[3:], dx, 0.5 * dist * dist, n, dist <= self.tolerance)
 
@@ -197,7 +221,7 @@ class RotationController(Controller):
         """Turn the frame towards the goal orientation: dx [rad] along the angle-axis error."""
         w, J = FrameGoal.of(goal).rotation_task(frame.R_WF, frame.J_WF[:3])
         angle = math.sqrt(float(w @ w))  # = 2 arccos(|q·q_goal|)
-        dx = _capped(self.gain * w, self.max_step)
+        dx = _gain_step(w, angle, self.gain, self.max_step)
         n = (angle / self.tolerance) ** 2
         return TaskStep(J, dx, angle, n, angle <= self.tolerance)
 
@@ -219,7 +243,10 @@ class PoseController(Controller):
         e = goal.p - frame.p_WF
         angle, dist = math.sqrt(float(w @ w)), math.sqrt(float(e @ e))
         dx = np.concatenate(
-            [_capped(self.gain * w, self.max_angle_step), _capped(self.gain * e, self.max_step)]
+            [
+                _gain_step(w, angle, self.gain, self.max_angle_step),
+                _gain_step(e, dist, self.gain, self.max_step),
+            ]
         )
         n = (dist / self.tolerance) ** 2 + (angle / self.angle_tolerance) ** 2
         met = dist <= self.tolerance and angle <= self.angle_tolerance

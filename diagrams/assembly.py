@@ -89,7 +89,9 @@ def build_assembly_diagram(
     systems = {}
     for composition, i in slots.items():
         composer = builder.AddSystem(
-            NullspaceComposition(composition, kinematics, composer_settings)
+            NullspaceComposition(
+                composition, kinematics, composer_settings, scenario.plant_config.time_step
+            )
         )
         composer.set_name(f"composition_{i}[{composition.label}]")
         builder.Connect(arm_state, composer.GetInputPort("arm_state"))

@@ -15,13 +15,20 @@ Every figure is ``{"median", "min", "max", "repeats"}`` over ``repeats`` repetit
   equals the walkout runner's (1.0: the baseline ran the same walkouts).
   ``ratio_vs_montecarlo``: ccb's dynamic rate over that serial baseline, repetition by
   repetition.
-- ``update_us``: one controller-and-composition update of ``pos ◁ rot`` (frame state, each
-  controller's step, `Composer.step`) at random configurations; ``floor_us``: the control
-  plant's own SetPositions + CalcPoseInWorld + CalcJacobianSpatialVelocity for that frame;
-  ``update_over_floor`` their ratio.
-- ``plant_step_us``: one step of the walkout plant (`WalkoutConfig.time_step`, 2 per update),
+- ``update_us``: one controller-and-composition update of ``pos ◁ rot`` inside the walkout
+  diagram, at random configurations: the desired state the plant samples at an update
+  instant, through the controllers' task ports (frame state, step) and the composition,
+  less the plant's own cost of being set to a new q (timed alone);
+  ``update_bare_us``: the same update outside any diagram (the kinematic walkouts' loop);
+  ``floor_us``: the control plant's own SetPositions + CalcPoseInWorld +
+  CalcJacobianSpatialVelocity for that frame; ``update_over_floor``: update_us / floor_us.
+- ``plant_step_us``: one step of the walkout plant (`WalkoutConfig.time_step`, one per update),
   the reused Simulator of a dynamic worker advanced with the arm holding still (its goals
   met; the composer still updates at 20 Hz, and its update is in the figure).
+- ``walkout_fidelity``: the walkout plant step (`WalkoutConfig.time_step`) against a fine
+  one (`REFERENCE_TIME_STEP`) from the same starts, insert, uniform and ready starts: per
+  walkout the largest joint error [rad] over the update instants both reach
+  (``path_error_rad``, its ``repeats`` counting walkouts), and ``same_outcome``.
 - ``planning_s``: pyperplan A* (`ccb.pddl.plan`) for the chair, the table and generated tables
   of 8, 16 and 32 legs; ``selection_us``: `EstimateTable.best()` on a shipped table (a
   lookup: the table ranks its estimates when it loads).
@@ -58,7 +65,7 @@ from ccb.estimates import load_estimates, walkout_seed
 
 from . import runner
 from .runner import run_walkouts
-from .walkout import WalkoutConfig, WalkoutDiagram, WalkoutWorker
+from .walkout import STARTS, WalkoutConfig, WalkoutDiagram, WalkoutWorker
 
 ACTIONS = {"insert": "swivel_chair", "screw": "table"}  # action -> furniture
 PLANS = ("swivel_chair", "table", 8, 16, 32)  # furniture, or generated tables of n legs
@@ -75,10 +82,15 @@ class Scale:
     plant_steps: int
     assemblies: tuple[str, ...]  # furniture to run a trial of; the others are null
     compositions: int | None = None  # per action, first ones (None: all)
+    fidelity_walkouts: int = 2  # per insert composition and start distribution
 
 
 QUICK = Scale(n=2, repeats=3, configurations=200, plant_steps=200, assemblies=("swivel_chair",))
-FULL = Scale(n=10, repeats=5, configurations=1000, plant_steps=1000, assemblies=ASSEMBLIES)
+FULL = Scale(
+    n=10, repeats=5, configurations=1000, plant_steps=1000, assemblies=ASSEMBLIES,
+    fidelity_walkouts=20,
+)  # fmt: skip
+REFERENCE_TIME_STEP = 0.002  # [s] the fine walkout plant step the fidelity figure compares to
 
 
 def stats(samples) -> dict:
@@ -143,8 +155,8 @@ def _montecarlo_rate(scale: Scale, seed: int):
         d.plant.SetDefaultPositions(d.arm, q_start)
         context = d.CreateDefaultContext()
         goals = worker.goals(q_start, q_goal)
+        d.GetInputPort("grasp").FixValue(context, worker.X_GF)
         for name in composition.priority:
-            d.GetInputPort(f"grasp_{name}").FixValue(context, worker.X_GF)
             goal = goals[name]
             value = [goal] if isinstance(goal, float) else AbstractValue.Make(goal)
             d.GetInputPort(f"goal_{name}").FixValue(context, value)
@@ -180,14 +192,16 @@ def _agreement(results, phis) -> float:
     return sum(same) / len(same)
 
 
-def _update_and_floor(scale: Scale) -> tuple[list[float], list[float]]:
-    """Per-update µs of pos ◁ rot, and of the control plant's pose and Jacobian alone, by
-    repetition (alternating, so both see the same load)."""
+def _update_and_floor(scale: Scale) -> tuple[list[float], list[float], list[float]]:
+    """Per-update µs of pos ◁ rot inside the walkout diagram, the same update outside it
+    (the kinematic walkouts' loop), and the control plant's pose and Jacobian alone, by
+    repetition (interleaved, so all three see the same load), at random configurations."""
+    from pydrake.common.value import AbstractValue
     from pydrake.multibody.tree import JacobianWrtVariable
 
     from ccb.models.baxter import baxter_control_plant, gripper_frame_name
 
-    worker = WalkoutWorker(WalkoutConfig(fidelity="kinematic"))
+    worker = WalkoutWorker(WalkoutConfig())
     kin, X_GF = worker.kinematics, worker.X_GF
     composition = Composition.parse("pos ◁ rot")
     controllers = [worker.controllers[n] for n in composition.priority]
@@ -198,32 +212,54 @@ def _update_and_floor(scale: Scale) -> tuple[list[float], list[float]]:
     composer = Composer(kin.q_lo, kin.q_hi, kin.v_max, worker.config.settings)
     qs = rng.uniform(kin.q_lo, kin.q_hi, (scale.configurations, kin.num_joints))
 
-    def update():
+    # In the diagram: the desired state the plant samples at an update instant (no update
+    # yet, so one is due), for a new measured q each time: the controllers' task outputs
+    # (frame state, step) and the composition, through their ports and caches. Setting q
+    # costs the plant its cache invalidation; that is timed alone and taken off.
+    run = worker._simulation(composition)
+    d, context = run.diagram, run.context
+    for name, goal in zip(composition.priority, goal_values, strict=True):
+        d.GetInputPort(f"goal_{name}").FixValue(context, AbstractValue.Make(goal))
+    context.SetTime(0.0)
+    run.simulator.Initialize()
+    desired, sub = d.composer.GetOutputPort("desired_state"), run.composer_context
+    plant, plant_context, arm = d.plant, run.plant_context, d.arm
+
+    def in_diagram():
+        for q in qs:
+            plant.SetPositions(plant_context, arm, q)
+            desired.Eval(sub)
+
+    def moves():  # the plant's own cost of a new q (cache invalidation), not the update's
+        for q in qs:
+            plant.SetPositions(plant_context, arm, q)
+
+    def bare():
         for q in qs:
             frame = kin.frame_state(q, X_GF)
             steps = [c.step(frame, g) for c, g in zip(controllers, goal_values, strict=True)]
             composer.step(steps, q, Progress())
 
-    plant, joints = baxter_control_plant(kin.side)
-    context = plant.CreateDefaultContext()
-    gripper, world = plant.GetFrameByName(gripper_frame_name(kin.side)), plant.world_frame()
-    index = [plant.get_joint(j).position_start() for j in joints]
-    full = np.tile(plant.GetPositions(context), (len(qs), 1))
+    control, joints = baxter_control_plant(kin.side)
+    control_context = control.CreateDefaultContext()
+    gripper, world = control.GetFrameByName(gripper_frame_name(kin.side)), control.world_frame()
+    index = [control.get_joint(j).position_start() for j in joints]
+    full = np.tile(control.GetPositions(control_context), (len(qs), 1))
     full[:, index] = qs
     p_GF = X_GF.translation()
 
     def floor():
         for q in full:
-            plant.SetPositions(context, q)
-            gripper.CalcPoseInWorld(context)
-            plant.CalcJacobianSpatialVelocity(
-                context, JacobianWrtVariable.kV, gripper, p_GF, world, world
+            control.SetPositions(control_context, q)
+            gripper.CalcPoseInWorld(control_context)
+            control.CalcJacobianSpatialVelocity(
+                control_context, JacobianWrtVariable.kV, gripper, p_GF, world, world
             )
 
-    update(), floor()  # warm up
-    times = [(timeit.timeit(update, number=1), timeit.timeit(floor, number=1))
+    in_diagram(), moves(), bare(), floor()  # warm up
+    times = [[timeit.timeit(f, number=1) / len(qs) * 1e6 for f in (in_diagram, moves, bare, floor)]
              for _ in range(scale.repeats)]  # fmt: skip
-    return [u / len(qs) * 1e6 for u, _ in times], [f / len(qs) * 1e6 for _, f in times]
+    return [u - m for u, m, _, _ in times], [b for *_, b, _ in times], [f for *_, f in times]
 
 
 def _plant_step_us(scale: Scale) -> dict:
@@ -252,6 +288,30 @@ def _plant_step_us(scale: Scale) -> dict:
         run.simulator.AdvanceTo(scale.plant_steps * worker.config.time_step)
         samples.append((time.perf_counter() - started) / scale.plant_steps * 1e6)
     return stats(samples)
+
+
+def _fidelity(scale: Scale) -> dict:
+    """The walkout plant step's path error against a fine step, from the same starts: per
+    insert walkout, the largest joint error [rad] over the update instants both reach, and
+    the fraction of walkouts with the same outcome, for uniform and ready starts."""
+    out = {"time_step": WalkoutConfig().time_step, "reference_time_step": REFERENCE_TIME_STEP}
+    for starts in STARTS:
+        fine = WalkoutWorker(WalkoutConfig(time_step=REFERENCE_TIME_STEP, starts=starts))
+        coarse = WalkoutWorker(WalkoutConfig(starts=starts))
+        errors, same = [], []
+        for label in [c.label for c in fine.basis.action_space("insert")]:
+            for i in range(scale.fidelity_walkouts):
+                start = fine.sample(np.random.default_rng(walkout_seed(0, label, i)))
+                paths, outcomes = [], []
+                for worker in (fine, coarse):
+                    path: list = []
+                    outcomes.append(worker.run(label, start=start, path=path).outcome)
+                    paths.append(np.array(path))
+                m = min(map(len, paths))
+                errors.append(float(np.abs(paths[0][:m] - paths[1][:m]).max()) if m else 0.0)
+                same.append(outcomes[0] == outcomes[1])
+        out[starts] = {"path_error_rad": stats(errors), "same_outcome": sum(same) / len(same)}
+    return out
 
 
 def _planning(scale: Scale) -> dict:
@@ -306,7 +366,7 @@ def run_bench(quick: bool = True, scale: Scale | None = None, seed: int = 0) -> 
                     agreement.append(_agreement(results, phis))
     runner.shutdown_pools()  # the bench's pool processes hold memory the rest does not need
     dynamic = rates["dynamic"]
-    update, floor = _update_and_floor(scale)
+    update, bare, floor = _update_and_floor(scale)
     wall, factor = _assembly(scale)
     return {
         "machine": {
@@ -324,9 +384,11 @@ def run_bench(quick: bool = True, scale: Scale | None = None, seed: int = 0) -> 
             k: stats(a / b for a, b in zip(dynamic[k], montecarlo, strict=True)) for k in dynamic
         },
         "update_us": stats(update),
+        "update_bare_us": stats(bare),
         "floor_us": stats(floor),
         "update_over_floor": stats(u / f for u, f in zip(update, floor, strict=True)),
         "plant_step_us": _plant_step_us(scale),
+        "walkout_fidelity": _fidelity(scale),
         "planning_s": _planning(scale),
         "selection_us": _selection_us(scale),
         "assembly_wall_s": wall,
@@ -353,9 +415,17 @@ def summary(report: dict) -> list[str]:
         f"MonteCarloSimulation (serial): {fmt(m['workers_1'])} walkouts/s, agreement "
         f"{report['montecarlo_agreement']:.2f}; ccb ×{fmt(r['workers_1'])} with 1 worker, "
         f"×{fmt(r['workers_all'])} with {cores}",
-        f"update: {fmt(report['update_us'], ' µs')}; floor {fmt(report['floor_us'], ' µs')}; "
+        f"update: {fmt(report['update_us'], ' µs')} in the diagram, "
+        f"{fmt(report['update_bare_us'], ' µs')} bare; floor {fmt(report['floor_us'], ' µs')}; "
         f"×{fmt(report['update_over_floor'])}",
         f"plant step: {fmt(report['plant_step_us'], ' µs')}",
+        *(
+            f"walkout path, dt {fid['time_step']} s against {fid['reference_time_step']} s, "
+            f"{starts} starts: largest joint error {fmt(fid[starts]['path_error_rad'], ' rad')}, "
+            f"same outcome {fid[starts]['same_outcome']:.2f}"
+            for fid in [report["walkout_fidelity"]]
+            for starts in STARTS
+        ),
         "planning: " + ", ".join(f"{k} {fmt(v, ' s')}" for k, v in report["planning_s"].items()),
         f"selection: {fmt(report['selection_us'], ' µs')}",
     ]

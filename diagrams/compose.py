@@ -63,7 +63,9 @@ def build_compose_diagram(
     builder = DiagramBuilder()
     station = builder.AddSystem(build_station(scenario, meshcat))
     kinematics = ArmKinematics(side)
-    composer = builder.AddSystem(NullspaceComposition(composition, kinematics, settings))
+    composer = builder.AddSystem(
+        NullspaceComposition(composition, kinematics, settings, scenario.plant_config.time_step)
+    )
     arm_state = station.GetOutputPort(f"{side}_arm_state")
     builder.Connect(arm_state, composer.get_input_port(0))
     systems = {}

@@ -30,16 +30,18 @@ Fidelity:
   (an immovable obstacle, placed per walkout by a frame parameter), point contact, SAP
   (TAMSI ignores PD gains, and Drake deprecates it), PD on the arm as in the station. The
   robot's gravity is off, as in the station. The plant a composition drives folds the 36
-  links that the frozen joints weld to the base into the base, keeping their collision
-  geometry at its pose (25 bodies instead of 60; the same mass matrix and geometry poses),
-  drops visual geometry, and does not sample its output ports (only the state is read), so
-  a step costs about 0.6 of the full plant's. The sampler keeps the full plant.
+  links that the frozen joints weld to the base into the base (25 bodies instead of 60; the
+  same mass matrix, and every geometry that can meet another at the same pose), drops their
+  collision geometry, which nothing in a run can touch, and all visual geometry, and does
+  not sample its output ports (only the state is read): a step costs 107 µs against the
+  full plant's 146 µs (measured at dt = 0.05 s). The sampler keeps the full plant.
 
-  Time step: dt = 0.01 s, 5 plant steps per 50 ms controller update (the update period
-  must be a multiple of dt). dt = 0.025 s ran about 1.15x faster again, P̂ within noise, but
-  against a dt = 0.002 s reference its arm trajectory was off by 0.20 rad (median largest
-  joint error; 0.033 at dt 0.01), so we keep fidelity: a walkout must be a faithful
-  simulation of the composition, not only reach the same outcome.
+  Time step: dt = 0.05 s, one plant step per 50 ms controller update (the period must be a
+  multiple of dt). The composition looks one plant step ahead and its command acts at the
+  update instant (`NullspaceComposition`'s timing note), so the arm is pulled to each
+  command's end point within the step; SAP's PD and contact are implicit, hence stable at
+  this step. Measured against a dt = 0.002 s reference from the same starts
+  (`tests/test_fidelity.py` checks a bound): see the README's walkout fidelity table.
 - ``kinematic``: the same controllers and composer, the command integrated on the arm's
   kinematics with perfect tracking and no dynamics or contact.
 
@@ -105,7 +107,7 @@ class WalkoutConfig:
     part: str = ""  # the held part; "" = the action's default (column, leg0)
     fidelity: str = "dynamic"
     steps: int = 300  # T: controller updates at most
-    time_step: float = 0.01  # [s] walkout plant step: 5 per controller update (module note)
+    time_step: float = 0.05  # [s] walkout plant step: one per controller update (module note)
     settings: ComposerSettings = field(default_factory=ComposerSettings)
     side: str = "right"
     arm_kp: float = 400.0  # [N m/rad]
@@ -196,12 +198,12 @@ def _set_origin(element, X: RigidTransform) -> None:
 
 def _merge_static_links(urdf: str, root_link: str) -> str:
     """The URDF with every link welded (by fixed joints) to `root_link` folded into it, and
-    no visual geometry. Their collision geometry moves to `root_link` at the same pose, so
-    contact with them is unchanged; their inertia does not matter (they never move). Of
-    Baxter's 57 links, 36 are static once the other arm, the head and the fingers are frozen:
-    the plant goes from 60 bodies to 25 and a step costs less (see the module note). (Also
-    dropping that geometry, which nothing in a run can touch, saved little and crashed a
-    later plant in the same process: keep it.)"""
+    no visual geometry and no collision geometry on `root_link`. Of Baxter's 57 links, 36 are
+    static once the other arm, the head and the fingers are frozen: the plant goes from 60
+    bodies to 25. Their collision geometry (24 shapes) can touch nothing in a run: the robot
+    does not collide with itself nor with the part it holds, and the target, welded to the
+    world as the base is, is filtered against it; dropping it saves 13 % of a plant step.
+    Their inertia does not matter (they never move)."""
     root = ET.fromstring(urdf)
     links = {link.get("name"): link for link in root.iterfind("link")}
     by_child = {j.find("child").get("link"): j for j in root.iterfind("joint")}
@@ -216,16 +218,16 @@ def _merge_static_links(urdf: str, root_link: str) -> str:
             name = joint.find("parent").get("link")
         return X
 
-    base, merged = links[root_link], set()
+    merged = set()
     for name, link in links.items():
         for visual in link.findall("visual"):
             link.remove(visual)
-        if name == root_link or (X := static_pose(name)) is None:
+        if name == root_link:
+            for collision in link.findall("collision"):
+                link.remove(collision)
             continue
-        for i, collision in enumerate(link.findall("collision")):
-            _set_origin(collision, X.multiply(_origin(collision)))
-            collision.set("name", f"{name}_{collision.get('name') or 'collision'}_{i}")
-            base.append(collision)
+        if static_pose(name) is None:
+            continue
         root.remove(link)
         root.remove(by_child[name])
         merged.add(name)
@@ -305,15 +307,21 @@ class WalkoutDiagram(Diagram):
         self.controllers: dict[str, ControllerSystem] = {}
         if composition is not None:
             kin = kinematics or ArmKinematics(config.side)
-            composer = builder.AddSystem(NullspaceComposition(composition, kin, config.settings))
+            composer = builder.AddSystem(
+                NullspaceComposition(composition, kin, config.settings, config.time_step)
+            )
             arm_state = self.plant.get_state_output_port(self.arm)
             builder.Connect(arm_state, composer.GetInputPort("arm_state"))
+            grasp = None  # one input for all controllers: they share one frame state per q
             for name in composition.priority:
                 system = builder.AddSystem(ControllerSystem(name, controllers[name], kin))
                 builder.Connect(arm_state, system.GetInputPort("arm_state"))
                 builder.Connect(system.GetOutputPort("task"), composer.GetInputPort(f"task_{name}"))
                 builder.ExportInput(system.GetInputPort("goal"), f"goal_{name}")
-                builder.ExportInput(system.GetInputPort("grasp"), f"grasp_{name}")
+                if grasp is None:
+                    grasp = builder.ExportInput(system.GetInputPort("grasp"), "grasp")
+                else:
+                    builder.ConnectInput(grasp, system.GetInputPort("grasp"))
                 self.controllers[name] = system
             desired = self.plant.get_desired_state_input_port(self.arm)
             builder.Connect(composer.GetOutputPort("desired_state"), desired)
@@ -495,8 +503,11 @@ class WalkoutWorker:
 
     # --- runs -------------------------------------------------------------------------
 
-    def run(self, composition, index: int = 0, seed: int = 0, start=None) -> WalkoutResult:
+    def run(
+        self, composition, index: int = 0, seed: int = 0, start=None, path: list | None = None
+    ) -> WalkoutResult:
         """One walkout of `composition`; `start` = (q_start, q_goal, X_WT) overrides sampling.
+        A `path` list (dynamic only) receives the arm's angles [rad] at every update instant.
 
         Never raises: a failure inside the walkout is recorded as outcome `failed`.
         """
@@ -512,7 +523,7 @@ class WalkoutWorker:
             if self.config.fidelity == "kinematic":
                 progress = self._run_kinematic(composition, q_start, goals)
             else:
-                progress = self._run_dynamic(composition, q_start, goals, X_WT)
+                progress = self._run_dynamic(composition, q_start, goals, X_WT, path)
             outcome = (
                 Outcome.MET
                 if progress.met
@@ -553,8 +564,7 @@ class WalkoutWorker:
                 self.config, self.task, composition, self.controllers, self.kinematics
             )
             context = diagram.CreateDefaultContext()
-            for name in composition.priority:
-                diagram.GetInputPort(f"grasp_{name}").FixValue(context, self.X_GF)
+            diagram.GetInputPort("grasp").FixValue(context, self.X_GF)
             simulator = Simulator(diagram, context)
             sub = diagram.composer.GetMyContextFromRoot(context)
             run = _Run(
@@ -563,7 +573,7 @@ class WalkoutWorker:
             self._runs[composition] = run
         return run
 
-    def _run_dynamic(self, composition: Composition, q_start, goals, X_WT) -> Progress:
+    def _run_dynamic(self, composition, q_start, goals, X_WT, path=None) -> Progress:
         run = self._simulation(composition)
         d, context = run.diagram, run.context
         context.SetTime(0.0)
@@ -575,9 +585,12 @@ class WalkoutWorker:
             value = [goal] if isinstance(goal, float) else AbstractValue.Make(goal)
             d.GetInputPort(f"goal_{name}").FixValue(context, value)
         composer, sub, steps = d.composer, run.composer_context, self.config.steps
-        status = composer.GetOutputPort("status")
+        status, period = composer.GetOutputPort("status"), composer.period
 
-        def monitor(_):
+        def monitor(root):
+            if path is not None and (k := round(root.get_time() / period)) > len(path):
+                if abs(root.get_time() - k * period) < 1e-6 * period:  # the k-th update instant
+                    path.append(d.plant.GetPositions(run.plant_context, d.arm))
             x = status.Eval(sub)
             if x[1] or x[2] or x[3] >= steps:
                 return EventStatus.ReachedTermination(composer, "walkout done")

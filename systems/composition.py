@@ -7,7 +7,15 @@ the null space (SNS). The step bounds come from the URDF's position limits (less
 and velocity limits times the period, applied to the *commanded* configuration, so the
 command never leaves the limits. It integrates the step on the commanded configuration
 (integral action: a held part's weight cannot leave a steady-state error) and ramps the
-desired state linearly over the period, which the station's PD tracks.
+desired state linearly over the period, which the plant's PD tracks.
+
+Timing, for a discrete plant of step h (`plant_time_step`): the plant samples the desired
+state at t and holds it while it steps to t + h, where its implicit PD pulls the arm, so the
+desired state at t is the ramp at t + h (look-ahead). At an update instant t_k the plant and
+this system update from the same context; the desired state there is already the new
+command's (computed once, in a cache entry the update event commits), so a command acts at
+once rather than one period late. Together these let the plant step be as long as the period:
+with h = period the arm is pulled to each command's end point, at the command's velocity.
 
 *Met*, *bad progress*, the joint-limit handling and the joint-centring task are those of
 `ccb.composer.Composer`, shared with the kinematic walkouts.
@@ -28,7 +36,7 @@ import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
 
 from ccb.composer import Composer, ComposerSettings, Progress
 from ccb.composition import Composition
@@ -45,7 +53,10 @@ class NullspaceComposition(LeafSystem):
         composition: Composition,
         kinematics: ArmKinematics,
         settings: ComposerSettings | None = None,
+        plant_time_step: float = 0.0,
     ):
+        """`plant_time_step` [s]: h of the discrete plant that tracks the desired state (0 for
+        a continuous plant), the look-ahead of the module note."""
         super().__init__()
         settings = settings or ComposerSettings()
         if not 1 <= len(composition) <= 4:
@@ -56,6 +67,11 @@ class NullspaceComposition(LeafSystem):
         self.set_name(f"composition[{composition.label}]")
         self.composition = composition
         self.period = period
+        if not (math.isfinite(plant_time_step) and 0 <= plant_time_step <= period):
+            raise ControllerError(
+                f"the plant time step must be in [0, {period!r}] s, not {plant_time_step!r}"
+            )
+        self.lookahead = plant_time_step  # [s]
         self._composer = Composer(kinematics.q_lo, kinematics.q_hi, kinematics.v_max, settings)
         n = self._n = kinematics.num_joints
         k = self._k = len(composition)
@@ -78,12 +94,12 @@ class NullspaceComposition(LeafSystem):
         self.DeclareDiscreteState(self._size)
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
-        self.DeclareVectorOutputPort(
-            "desired_state",
-            2 * n,
-            self._calc_desired_state,
-            prerequisites_of_calc={self.time_ticket(), self.xd_ticket()},
+        # The next state, or None (idle): computed once per update instant, read by both the
+        # update event and the desired state the plant samples at that instant.
+        self._next = self.DeclareCacheEntry(
+            "next state", ValueProducer(lambda: AbstractValue.Make(None), self._calc_next)
         )
+        self.DeclareVectorOutputPort("desired_state", 2 * n, self._calc_desired_state)
         self.DeclareVectorOutputPort(
             "status", 4 + k, self._calc_status, prerequisites_of_calc={self.xd_ticket()}
         )
@@ -107,12 +123,23 @@ class NullspaceComposition(LeafSystem):
         return EventStatus.Succeeded()
 
     def _update(self, context, state) -> EventStatus:
+        x = self._next.Eval(context)
+        if x is None:
+            return EventStatus.DidNothing()
+        state.get_mutable_vector().SetFromVector(x)
+        return EventStatus.Succeeded()
+
+    def _calc_next(self, context, value: AbstractValue) -> None:
+        value.set_value(self._next_state(context))
+
+    def _next_state(self, context) -> np.ndarray | None:
+        """The state after an update at this instant; None when the step input holds idle."""
         n, k = self._n, self._k
         x = context.get_discrete_state_vector().CopyToVector()
         if self._step.HasValue(context):
             step = float(self._step.Eval(context)[0])
             if step < 0:
-                return EventStatus.DidNothing()
+                return None
             if step != x[self._STEP]:
                 x = self._fresh(context, step, x)
         steps = [port.Eval(context) for port in self._tasks]
@@ -131,8 +158,7 @@ class NullspaceComposition(LeafSystem):
         x[self._PHI0] = progress.phi_start
         x[self._FAULTS] = progress.faults
         x[-k:] = [t.normalized for t in steps]
-        state.get_mutable_vector().SetFromVector(x)
-        return EventStatus.Succeeded()
+        return x
 
     def _progress_of(self, x: np.ndarray) -> Progress:
         return Progress(
@@ -147,16 +173,21 @@ class NullspaceComposition(LeafSystem):
         )
 
     def _calc_desired_state(self, context, output: BasicVector) -> None:
-        n = self._n
+        n, period = self._n, self.period
         x = context.get_discrete_state_vector().value()
+        t = context.get_time()
+        # An update is due now (a period since the last, or none yet): its command, at once.
+        if t - x[self._T] >= period * (1.0 - 1e-9) or x[self._U] == 0:
+            x = self._next.Eval(context)
+            if x is None:  # idle
+                x = context.get_discrete_state_vector().value()
         q_from, q_to = x[:n], x[n : 2 * n]
-        s = (context.get_time() - x[self._T]) / self.period
-        if s >= 1.0:
+        s = (t + self.lookahead - x[self._T]) / period  # the ramp where the plant's step ends
+        if s > 1.0 + 1e-9:  # past the ramp: no update came (idle), hold the command
             output.SetFromVector(np.concatenate([q_to, np.zeros(n)]))
         else:
-            s = max(0.0, s)
             dq = q_to - q_from
-            output.SetFromVector(np.concatenate([q_from + s * dq, dq / self.period]))
+            output.SetFromVector(np.concatenate([q_from + max(0.0, s) * dq, dq / period]))
 
     def _calc_status(self, context, output: BasicVector) -> None:
         x = context.get_discrete_state_vector().value()

@@ -32,7 +32,8 @@ class ArmKinematics:
     """Forward kinematics of one arm, s0..w2, on a private plant context.
 
     Not thread-safe: each Drake system or worker process owns its instance. The last
-    evaluation is memoised, so several controllers of one composition share one FK pass.
+    evaluation is memoised (per q and grasp, by value), so the controllers of one composition
+    share one kinematics pass.
     """
 
     def __init__(self, side: str = "right"):
@@ -101,16 +102,21 @@ class ArmKinematics:
         the controllers pass on and the composer turns into no step.
         """
         q = np.asarray(q, dtype=float)
-        if self._memo_q is None or q.tobytes() != self._memo_key:
+        key = q.tobytes()
+        if key != self._memo_key or self._memo_q is None:
             if not math.isfinite(q @ q):
                 nan, n = math.nan, self.num_joints
                 return FrameState(
                     np.full((3, 3), nan), np.full(3, nan), np.full((6, n), nan), q.copy()
                 )
-            self._set(q)
-        key = id(X_GF)
-        if (hit := self._memo.get(key)) is not None and hit[0] is X_GF:
-            return hit[1]
+            self._q[self._q_at] = q
+            self.plant.SetPositions(self._context, self._q)
+            self._memo_q, self._memo_key = q.copy(), key
+            self._memo.clear()
+        # By value: a port hands each controller its own copy of the same grasp.
+        grasp = X_GF.GetAsMatrix34().tobytes()
+        if (hit := self._memo.get(grasp)) is not None:
+            return hit
         X_WF = self._gripper.CalcPoseInWorld(self._context).multiply(X_GF)
         J = self.plant.CalcJacobianSpatialVelocity(
             self._context,
@@ -119,11 +125,11 @@ class ArmKinematics:
             X_GF.translation(),
             self._world,
             self._world,
-        )
+        )  # a fresh array: its arm columns can be a view
         state = FrameState(
-            X_WF.rotation().matrix(), X_WF.translation(), J[:, self._v_at].copy(), self._memo_q
+            X_WF.rotation().matrix(), X_WF.translation(), J[:, self._v_at], self._memo_q
         )
-        self._memo[key] = (X_GF, state)
+        self._memo[grasp] = state
         return state
 
     def solve_ik(self, X_WG: RigidTransform, q_seed: np.ndarray, tol=(1e-3, 0.01), tries=6):

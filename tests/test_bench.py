@@ -30,11 +30,17 @@ def test_bench_schema():
         for figure in report[key].values():
             _check(figure)
     assert 0 <= report["montecarlo_agreement"] <= 1
-    for key in ("update_us", "floor_us", "update_over_floor", "plant_step_us", "selection_us"):
+    figures = ("update_us", "update_bare_us", "floor_us", "update_over_floor", "plant_step_us")
+    for key in (*figures, "selection_us"):
         _check(report[key])
     assert set(report["planning_s"]) == {"swivel_chair", "table", "table_8", "table_16", "table_32"}
     for figure in report["planning_s"].values():
         _check(figure)
     for key in ("assembly_wall_s", "real_time_factor"):
         assert report[key] == {"swivel_chair": None, "table": None}  # not run at this scale
-    assert len(summary(report)) >= 9
+    fidelity = report["walkout_fidelity"]
+    assert fidelity["reference_time_step"] < fidelity["time_step"]
+    for starts in ("uniform", "ready"):
+        assert set(fidelity[starts]["path_error_rad"]) == STATS
+        assert 0 <= fidelity[starts]["same_outcome"] <= 1
+    assert len(summary(report)) >= 11

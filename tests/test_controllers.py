@@ -125,8 +125,10 @@ def test_no_joint_passes_its_limit_on_any_logged_sample(insert_diagram):
         q = result["q"]
         assert len(q) > 100
         # The command keeps 0.01 rad from every limit; contact can push a joint onto its limit,
-        # which SAP holds as a compliant constraint (measured overshoot up to 1.4e-5 rad).
-        assert np.all(q >= KIN.q_lo - 1e-4) and np.all(q <= KIN.q_hi + 1e-4)
+        # which SAP holds as a compliant constraint (measured overshoot up to 5.4e-4 rad: the
+        # column pressed w1 0.0105 rad past its held command; a command past a limit would
+        # overshoot by more than the 0.01 rad margin).
+        assert np.all(q >= KIN.q_lo - 1e-3) and np.all(q <= KIN.q_hi + 1e-3)
 
 
 def test_screw_moves_only_the_wrist_roll_joint():

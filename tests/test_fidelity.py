@@ -65,5 +65,58 @@ def test_the_reduced_run_plant_has_the_full_plants_kinematics_inertia_and_contac
 
 def test_the_walkout_time_step_divides_the_update_period():
     WalkoutConfig(time_step=0.01).validate()
+    WalkoutConfig(time_step=0.05).validate()
     with pytest.raises(ControllerError, match="must divide the controller period"):
         WalkoutConfig(time_step=0.02).validate()
+
+
+def _trajectory(worker, label, start):
+    """The walkout's outcome and the arm's angles [rad] at each of its update instants."""
+    path = []
+    return worker.run(label, start=start, path=path).outcome, np.array(path)
+
+
+def test_the_long_walkout_step_follows_a_fine_step():
+    """dt = 0.05 s (one plant step per update, the default) against dt = 0.002 s, from the
+    same ready starts: the same outcome, and the arm's path at the update instants within
+    0.05 rad of the reference (median under 0.02 rad)."""
+    fine = WalkoutWorker(WalkoutConfig(time_step=0.002, starts="ready"))
+    coarse = WalkoutWorker(WalkoutConfig(starts="ready"))
+    assert coarse.config.time_step == 0.05
+    errors = []
+    for label in ("pos ◁ rot", "rot ◁ pos"):
+        for i in range(5):
+            start = fine.sample(np.random.default_rng(100 + i))
+            (a, path_a), (b, path_b) = (
+                _trajectory(fine, label, start),
+                _trajectory(coarse, label, start),
+            )
+            assert a == b, (label, i, a, b)
+            m = min(len(path_a), len(path_b))
+            errors.append(float(np.abs(path_a[:m] - path_b[:m]).max()))
+    print("largest joint error per walkout [rad]:", np.round(errors, 4))
+    assert np.median(errors) < 0.02 and max(errors) < 0.05
+
+
+def test_a_command_acts_within_the_plant_step_of_its_update():
+    """With the plant step as long as the period, the command of the update at t = 0 moves
+    the arm by t = 0.05 s (no period of delay), towards the command's end point."""
+    worker = WalkoutWorker(WalkoutConfig(starts="ready"))
+    start = worker.sample(np.random.default_rng(0))
+    run = worker._simulation(Composition.parse("pos ◁ rot"))
+    worker.run("pos ◁ rot", start=start)  # sets goals and the start; then replay one period
+    d, context = run.diagram, run.context
+    context.SetTime(0.0)
+    d.plant.SetPositions(run.plant_context, d.arm, start[0])
+    d.plant.SetVelocities(run.plant_context, d.arm, np.zeros(7))
+    run.simulator.clear_monitor()
+    run.simulator.Initialize()
+    run.simulator.AdvanceTo(0.05)
+    q = d.plant.GetPositions(run.plant_context, d.arm)
+    x = d.composer.GetMyContextFromRoot(context).get_discrete_state_vector().value()
+    q_from, q_to = x[:7], x[7:14]
+    np.testing.assert_allclose(q_from, start[0], atol=1e-12)
+    moved, commanded = q - q_from, q_to - q_from
+    assert np.linalg.norm(commanded) > 1e-3
+    # Most of the commanded step is made within the one plant step, in its direction.
+    assert moved @ commanded / (commanded @ commanded) > 0.5
