@@ -585,14 +585,13 @@ class WalkoutWorker:
             value = [goal] if isinstance(goal, float) else AbstractValue.Make(goal)
             d.GetInputPort(f"goal_{name}").FixValue(context, value)
         composer, sub, steps = d.composer, run.composer_context, self.config.steps
-        status, period = composer.GetOutputPort("status"), composer.period
+        period = composer.period
 
         def monitor(root):
             if path is not None and (k := round(root.get_time() / period)) > len(path):
                 if abs(root.get_time() - k * period) < 1e-6 * period:  # the k-th update instant
                     path.append(d.plant.GetPositions(run.plant_context, d.arm))
-            x = status.Eval(sub)
-            if x[1] or x[2] or x[3] >= steps:
+            if composer.finished(sub, steps):
                 return EventStatus.ReachedTermination(composer, "walkout done")
             return EventStatus.DidNothing()
 

@@ -183,17 +183,24 @@ class NullspaceComposition(LeafSystem):
                 x = context.get_discrete_state_vector().value()
         q_from, q_to = x[:n], x[n : 2 * n]
         s = (t + self.lookahead - x[self._T]) / period  # the ramp where the plant's step ends
+        out = output.get_mutable_value()
         if s > 1.0 + 1e-9:  # past the ramp: no update came (idle), hold the command
-            output.SetFromVector(np.concatenate([q_to, np.zeros(n)]))
+            out[:n], out[n:] = q_to, 0.0
         else:
             dq = q_to - q_from
-            output.SetFromVector(np.concatenate([q_from + max(0.0, s) * dq, dq / period]))
+            out[:n], out[n:] = q_from + max(0.0, s) * dq, dq / period
 
     def _calc_status(self, context, output: BasicVector) -> None:
         x = context.get_discrete_state_vector().value()
         output.SetFromVector(
             np.concatenate([[x[self._PHI], x[self._MET], x[self._BAD], x[self._U]], x[-self._k :]])
         )
+
+    def finished(self, context, updates: int) -> bool:
+        """Whether the run in this (sub)context is over: met, bad progress, or `updates`
+        made (what a walkout's monitor stops on; cheaper than evaluating `status`)."""
+        x = context.get_discrete_state_vector().value()
+        return bool(x[self._MET] or x[self._BAD] or x[self._U] >= updates)
 
     def status(self, context) -> dict:
         """The composition's standing in a (sub)context: φ_a, met, bad_progress, updates."""
