@@ -122,6 +122,9 @@ def _add_estimate(sub) -> None:
         "--ready-noise", type=float, default=0.02, help="[rad] per joint, for ready starts (0.02)"
     )
     p.add_argument("--steps", type=_positive_int, default=300, help="T: updates per walkout (300)")
+    p.add_argument(
+        "--time-step", type=float, help="[s] the dynamic walkout plant step (default 0.05)"
+    )
     p.add_argument("--furniture", help="default: swivel_chair for insert, table for screw")
     p.add_argument("--out", type=Path, help="write the table here; its checkpoint goes beside it")
     p.add_argument("--json", type=Path, help="write the summary here")
@@ -143,6 +146,7 @@ def _run_estimate(args) -> dict:
         seed=args.seed, steps=args.steps, workers=args.workers, scheduler=args.scheduler,
         checkpoint=checkpoint, resume=args.resume, progress=not args.quiet,
         furniture=args.furniture, starts=args.starts, ready_noise=args.ready_noise,
+        time_step=args.time_step,
     )  # fmt: skip
     wall = time.perf_counter() - started
     if args.out:

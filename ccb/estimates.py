@@ -232,6 +232,7 @@ _TABLE_KEYS = (
     "version",
     "estimates",
     "starts",
+    "time_step",
 )
 
 
@@ -251,6 +252,7 @@ class EstimateTable:
     version: str = __version__
     walkouts_per_composition: int = 0
     starts: str = "uniform"  # the walkouts' start distribution: "uniform" or "ready"
+    time_step: float | None = None  # [s] the dynamic walkout plant's step (None: not recorded)
     _ranked: tuple[Estimate, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -262,6 +264,11 @@ class EstimateTable:
             _int(getattr(self, key), f"the table's '{key}'")
         if self.steps < 1 or self.walkouts_per_composition < 0:
             raise EstimatesError("the table's 'steps' must be >= 1 and its walkouts >= 0.")
+        dt = self.time_step
+        if dt is not None and not (
+            isinstance(dt, int | float) and not isinstance(dt, bool) and 0 < dt < math.inf
+        ):
+            raise EstimatesError(f"the table's 'time_step' must be a positive number, not {dt!r}.")
         _major_minor(self.version)
         if not self.estimates or not all(isinstance(e, Estimate) for e in self.estimates):
             raise EstimatesError(f"the table for '{self.action}' needs at least one Estimate.")
@@ -296,6 +303,7 @@ class EstimateTable:
         steps: int,
         seed: int,
         starts: str = "uniform",
+        time_step: float | None = None,
     ) -> EstimateTable:
         """Group ``results`` by composition over ``basis.action_space(action)``; every
         composition needs walkouts, and a walkout of any other composition is refused."""
@@ -309,7 +317,7 @@ class EstimateTable:
         n = max(e.n for e in estimates)
         return cls(
             action, method, fidelity, steps, seed, estimates, basis.hash,
-            walkouts_per_composition=n, starts=starts,
+            walkouts_per_composition=n, starts=starts, time_step=time_step,
         )  # fmt: skip
 
     # ---- files --------------------------------------------------------------------------
@@ -335,7 +343,8 @@ class EstimateTable:
     @classmethod
     def from_dict(cls, data: Any) -> EstimateTable:
         """Parse the JSON data of :meth:`to_dict`, strictly (no missing or unknown keys)."""
-        _keys(data, "the estimates file", _TABLE_KEYS, optional=("starts",))  # 0.1 lacks it
+        # Older tables lack 'starts' or 'time_step'.
+        _keys(data, "the estimates file", _TABLE_KEYS, optional=("starts", "time_step"))
         if not isinstance(data["estimates"], list):
             raise EstimatesError("'estimates' must be a list.")
         names = [f.name for f in fields(Estimate)]
@@ -412,6 +421,7 @@ class EstimateTable:
             "seed": self.seed,
             "walkouts_per_composition": self.walkouts_per_composition,
             "starts": self.starts,
+            "time_step": self.time_step,
             "seconds": math.fsum(e.seconds for e in self.estimates),
             "estimates": [e.to_dict() for e in self._ranked],
         }

@@ -4,9 +4,10 @@ Every figure is ``{"median", "min", "max", "repeats"}`` over ``repeats`` repetit
 
 - ``walkouts_per_s``: walkouts per wall second, insert (2 compositions) and screw
   (6 compositions) mixed, ``n`` walkouts each, through `run_walkouts`, with 1 worker and
-  with all cores (``os.cpu_count()``); early stops count as walkouts. The wall time includes
-  building the workers (and, with all cores, starting the process pool, once for both
-  actions as the runner keeps it) every repetition.
+  with all cores (``os.cpu_count()``); early stops count as walkouts. Workers are warm: the
+  runner keeps its pool and each worker its diagrams between runs, as a long estimate run
+  amortises them. ``startup_s`` (seconds, one sample) is what that costs once: a cold run
+  of one walkout per composition, starting the pool and building every diagram.
 - ``montecarlo_per_s``: the same dynamic walkouts (same compositions, same start and goal from
   the same seeds) through Drake's ``MonteCarloSimulation``, which builds a fresh
   `WalkoutDiagram` and Simulator per sample; its output is the final composed potential φ_a.
@@ -22,13 +23,13 @@ Every figure is ``{"median", "min", "max", "repeats"}`` over ``repeats`` repetit
   ``update_bare_us``: the same update outside any diagram (the kinematic walkouts' loop);
   ``floor_us``: the control plant's own SetPositions + CalcPoseInWorld +
   CalcJacobianSpatialVelocity for that frame; ``update_over_floor``: update_us / floor_us.
-- ``plant_step_us``: one step of the walkout plant (`WalkoutConfig.time_step`, one per update),
-  the reused Simulator of a dynamic worker advanced with the arm holding still (its goals
-  met; the composer still updates at 20 Hz, and its update is in the figure).
+- ``plant_step_us``: one step of the walkout plant alone (`WalkoutConfig.time_step`, one per
+  update), in a Simulator with the arm's desired state fixed where it is.
 - ``walkout_fidelity``: the walkout plant step (`WalkoutConfig.time_step`) against a fine
-  one (`REFERENCE_TIME_STEP`) from the same starts, insert, uniform and ready starts: per
+  one (`REFERENCE_TIME_STEP`) from the same starts, per action and start distribution: per
   walkout the largest joint error [rad] over the update instants both reach
-  (``path_error_rad``, its ``repeats`` counting walkouts), and ``same_outcome``.
+  (``path_error_rad``, its ``repeats`` counting walkouts), ``same_outcome``, and the met
+  fractions at the reference step (``met_reference``) and at the walkout step (``met``).
 - ``planning_s``: pyperplan A* (`ccb.pddl.plan`) for the chair, the table and generated tables
   of 8, 16 and 32 legs; ``selection_us``: `EstimateTable.best()` on a shipped table (a
   lookup: the table ranks its estimates when it loads).
@@ -53,7 +54,7 @@ import platform
 import statistics
 import time
 import timeit
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from importlib import metadata
 
 import numpy as np
@@ -62,6 +63,7 @@ from ccb.basis import default_basis
 from ccb.composer import Composer, Progress
 from ccb.composition import Composition
 from ccb.estimates import load_estimates, walkout_seed
+from ccb.stats import Outcome
 
 from . import runner
 from .runner import run_walkouts
@@ -82,7 +84,7 @@ class Scale:
     plant_steps: int
     assemblies: tuple[str, ...]  # furniture to run a trial of; the others are null
     compositions: int | None = None  # per action, first ones (None: all)
-    fidelity_walkouts: int = 2  # per insert composition and start distribution
+    fidelity_walkouts: int = 2  # per composition, action and start distribution
 
 
 QUICK = Scale(n=2, repeats=3, configurations=200, plant_steps=200, assemblies=("swivel_chair",))
@@ -115,12 +117,19 @@ def _configs(fidelity: str, scale: Scale) -> list[tuple[WalkoutConfig, list[str]
     ]
 
 
-def _walkout_rate(fidelity: str, workers: int, scale: Scale, seed: int):
-    """(walkouts per wall second, the results) of one mixed run."""
-    # Cold, every repetition: workers_1 builds its workers; workers_all starts its pool (kept
-    # for both actions, as `run_walkouts` keeps it) and its processes build theirs.
+def _startup_s(fidelity: str, workers: int, scale: Scale, seed: int) -> float:
+    """Wall seconds of a cold run of one walkout per composition of both actions: with all
+    cores, starting the pool's processes; and building every worker's diagrams."""
     runner._local.__dict__.pop("workers", None)
     runner.shutdown_pools()
+    started = time.perf_counter()
+    for config, labels in _configs(fidelity, scale):
+        run_walkouts(config, labels, 1, seed, workers=workers, progress=False)
+    return time.perf_counter() - started
+
+
+def _walkout_rate(fidelity: str, workers: int, scale: Scale, seed: int):
+    """(walkouts per wall second, the results) of one mixed run on the kept, warm workers."""
     started = time.perf_counter()
     results = []
     for config, labels in _configs(fidelity, scale):
@@ -263,54 +272,65 @@ def _update_and_floor(scale: Scale) -> tuple[list[float], list[float], list[floa
 
 
 def _plant_step_us(scale: Scale) -> dict:
-    """µs per plant step of a dynamic worker's reused Simulator, the arm holding still."""
-    from pydrake.common.value import AbstractValue
+    """µs per step of the walkout plant alone (a composition's reduced plant in a Simulator,
+    its desired state fixed where the arm is: holding still, the target at its goal)."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+
+    from .walkout import _build_plant
 
     worker = WalkoutWorker(WalkoutConfig())
-    composition = Composition.parse("pos ◁ rot")
-    run = worker._simulation(composition)
-    d, context = run.diagram, run.context
     q, _, X_WT = worker.sample(np.random.default_rng(0))
-    goals = worker.goals(q, q)  # the goal is where the arm is: met, it holds
-    for name in composition.priority:
-        goal = goals[name]
-        value = [goal] if isinstance(goal, float) else AbstractValue.Make(goal)
-        d.GetInputPort(f"goal_{name}").FixValue(context, value)
-    run.simulator.clear_monitor()
+    builder = DiagramBuilder()
+    plant, _, (arm, *_) = _build_plant(builder, worker.config, worker.task, True, X_WT)
+    desired = builder.ExportInput(plant.get_desired_state_input_port(arm), "desired_state")
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    diagram.get_input_port(desired).FixValue(context, np.r_[q, np.zeros(len(q))])
+    plant_context = plant.GetMyMutableContextFromRoot(context)
+    simulator = Simulator(diagram, context)
     samples = []
     for _ in range(scale.repeats):
         context.SetTime(0.0)
-        d.plant.SetPositions(run.plant_context, d.arm, q)
-        d.plant.SetVelocities(run.plant_context, d.arm, np.zeros(len(q)))
-        d.set_target_pose(run.plant_context, X_WT)
-        run.simulator.Initialize()
+        plant.SetPositions(plant_context, arm, q)
+        plant.SetVelocities(plant_context, arm, np.zeros(len(q)))
+        simulator.Initialize()
         started = time.perf_counter()
-        run.simulator.AdvanceTo(scale.plant_steps * worker.config.time_step)
+        simulator.AdvanceTo(scale.plant_steps * worker.config.time_step)
         samples.append((time.perf_counter() - started) / scale.plant_steps * 1e6)
     return stats(samples)
 
 
 def _fidelity(scale: Scale) -> dict:
-    """The walkout plant step's path error against a fine step, from the same starts: per
-    insert walkout, the largest joint error [rad] over the update instants both reach, and
-    the fraction of walkouts with the same outcome, for uniform and ready starts."""
+    """The walkout plant step against a fine one, from the same starts, per action and start
+    distribution: per walkout the largest joint error [rad] over the update instants both
+    reach, the fraction with the same outcome, and the met fraction of each."""
     out = {"time_step": WalkoutConfig().time_step, "reference_time_step": REFERENCE_TIME_STEP}
-    for starts in STARTS:
-        fine = WalkoutWorker(WalkoutConfig(time_step=REFERENCE_TIME_STEP, starts=starts))
-        coarse = WalkoutWorker(WalkoutConfig(starts=starts))
-        errors, same = [], []
-        for label in [c.label for c in fine.basis.action_space("insert")]:
-            for i in range(scale.fidelity_walkouts):
-                start = fine.sample(np.random.default_rng(walkout_seed(0, label, i)))
-                paths, outcomes = [], []
-                for worker in (fine, coarse):
-                    path: list = []
-                    outcomes.append(worker.run(label, start=start, path=path).outcome)
-                    paths.append(np.array(path))
-                m = min(map(len, paths))
-                errors.append(float(np.abs(paths[0][:m] - paths[1][:m]).max()) if m else 0.0)
-                same.append(outcomes[0] == outcomes[1])
-        out[starts] = {"path_error_rad": stats(errors), "same_outcome": sum(same) / len(same)}
+    for action, furniture in ACTIONS.items():
+        out[action] = {}
+        for starts in STARTS:
+            config = WalkoutConfig(furniture=furniture, action=action, starts=starts)
+            workers = (WalkoutWorker(replace(config, time_step=REFERENCE_TIME_STEP)),)
+            workers += (WalkoutWorker(config),)
+            errors, outcomes = [], []
+            for c in workers[0].basis.action_space(action)[: scale.compositions]:
+                for i in range(scale.fidelity_walkouts):
+                    start = workers[0].sample(np.random.default_rng(walkout_seed(0, c.label, i)))
+                    paths, pair = [], []
+                    for worker in workers:
+                        path: list = []
+                        pair.append(worker.run(c.label, start=start, path=path).outcome)
+                        paths.append(np.array(path))
+                    m = min(map(len, paths))
+                    errors.append(float(np.abs(paths[0][:m] - paths[1][:m]).max()) if m else 0.0)
+                    outcomes.append(pair)
+            met = [[o is Outcome.MET for o in pair] for pair in outcomes]
+            out[action][starts] = {
+                "path_error_rad": stats(errors),
+                "same_outcome": sum(a == b for a, b in outcomes) / len(outcomes),
+                "met_reference": sum(m[0] for m in met) / len(met),
+                "met": sum(m[1] for m in met) / len(met),
+            }
     return out
 
 
@@ -352,12 +372,13 @@ def run_bench(quick: bool = True, scale: Scale | None = None, seed: int = 0) -> 
     """Every figure of the bench (see the module docstring), as a JSON-ready dict."""
     scale = scale or (QUICK if quick else FULL)
     cores = os.cpu_count() or 1
-    rates = {"dynamic": {"workers_1": [], "workers_all": []}}
-    rates["kinematic"] = {"workers_1": [], "workers_all": []}
+    rates = {f: {"workers_1": [], "workers_all": []} for f in ("dynamic", "kinematic")}
+    startup = {f: {} for f in rates}
     montecarlo, agreement = [], []
-    for _ in range(scale.repeats):
-        for fidelity, by_workers in rates.items():
-            for key, workers in (("workers_1", 1), ("workers_all", cores)):
+    for fidelity, by_workers in rates.items():
+        for key, workers in (("workers_1", 1), ("workers_all", cores)):
+            startup[fidelity][key] = _startup_s(fidelity, workers, scale, seed + 1)
+            for _ in range(scale.repeats):
                 rate, results = _walkout_rate(fidelity, workers, scale, seed)
                 by_workers[key].append(rate)
                 if fidelity == "dynamic" and key == "workers_1":
@@ -377,6 +398,7 @@ def run_bench(quick: bool = True, scale: Scale | None = None, seed: int = 0) -> 
         "quick": quick,
         "scale": {k: v for k, v in scale.__dict__.items()},
         "walkouts_per_s": {f: {k: stats(v) for k, v in r.items()} for f, r in rates.items()},
+        "startup_s": startup,
         "montecarlo_per_s": {"workers_1": stats(montecarlo), "workers_all": stats(montecarlo)},
         "montecarlo_parallel": False,
         "montecarlo_agreement": min(agreement),
@@ -407,11 +429,15 @@ def summary(report: dict) -> list[str]:
 
     w, r = report["walkouts_per_s"], report["ratio_vs_montecarlo"]
     m, cores = report["montecarlo_per_s"], report["machine"]["cpu_count"]
+    st = report["startup_s"]
     lines = [
         f"walkouts/s dynamic: {fmt(w['dynamic']['workers_1'])} with 1 worker, "
         f"{fmt(w['dynamic']['workers_all'])} with {cores}",
         f"walkouts/s kinematic: {fmt(w['kinematic']['workers_1'])} with 1 worker, "
         f"{fmt(w['kinematic']['workers_all'])} with {cores}",
+        "startup (cold, s): "
+        + ", ".join(f"{f} {v['workers_1']:.1f} / {v['workers_all']:.1f}" for f, v in st.items())
+        + f" with 1 / {cores} workers",
         f"MonteCarloSimulation (serial): {fmt(m['workers_1'])} walkouts/s, agreement "
         f"{report['montecarlo_agreement']:.2f}; ccb ×{fmt(r['workers_1'])} with 1 worker, "
         f"×{fmt(r['workers_all'])} with {cores}",
@@ -420,11 +446,12 @@ def summary(report: dict) -> list[str]:
         f"×{fmt(report['update_over_floor'])}",
         f"plant step: {fmt(report['plant_step_us'], ' µs')}",
         *(
-            f"walkout path, dt {fid['time_step']} s against {fid['reference_time_step']} s, "
-            f"{starts} starts: largest joint error {fmt(fid[starts]['path_error_rad'], ' rad')}, "
-            f"same outcome {fid[starts]['same_outcome']:.2f}"
+            f"walkout dt {fid['time_step']} s against {fid['reference_time_step']} s, {action}, "
+            f"{starts} starts: path error {fmt(f['path_error_rad'], ' rad')}, same outcome "
+            f"{f['same_outcome']:.2f}, met {f['met']:.2f} against {f['met_reference']:.2f}"
             for fid in [report["walkout_fidelity"]]
-            for starts in STARTS
+            for action in ACTIONS
+            for starts, f in fid[action].items()
         ),
         "planning: " + ", ".join(f"{k} {fmt(v, ' s')}" for k, v in report["planning_s"].items()),
         f"selection: {fmt(report['selection_us'], ' µs')}",

@@ -382,6 +382,7 @@ def estimate(
     start: Start | None = None,
     starts: str = "uniform",
     ready_noise: float = WalkoutConfig.ready_noise,
+    time_step: float | None = None,
 ) -> EstimateTable:
     """P̂ of every composition of ``action`` by ``method`` (see ``ccb.estimators``).
 
@@ -395,7 +396,8 @@ def estimate(
 
     ``starts``: the walkouts' start distribution, ``uniform`` (the paper's) or ``ready``
     (the supervisor's ready pose, each joint off by U[-ready_noise, ready_noise] [rad];
-    see `WalkoutWorker.sample`).
+    see `WalkoutWorker.sample`). ``time_step`` [s]: the dynamic walkout plant's step (None:
+    `WalkoutConfig`'s; it must divide the controller period; the table records it).
     ``basis`` None is the default basis. Furniture defaults: insert → swivel_chair, screw →
     table. Executors and checkpoints are those of `run_walkouts`.
     """
@@ -406,6 +408,7 @@ def estimate(
     config = WalkoutConfig(
         furniture=default_furniture(action, furniture), action=action, fidelity=fidelity,
         steps=steps, starts=starts, ready_noise=ready_noise,
+        time_step=WalkoutConfig.time_step if time_step is None else time_step,
     ).validate()  # fmt: skip
     connect_task(load_furniture(config.furniture), action, config.part or None)  # fail early
     if start is not None and method != "online":
@@ -423,4 +426,5 @@ def estimate(
     return EstimateTable.from_results(
         basis, action, results, method=method, fidelity=config.fidelity, steps=config.steps,
         seed=seed, starts=starts if starts == "uniform" else f"{starts} ±{ready_noise:g} rad",
+        time_step=config.time_step if config.fidelity == "dynamic" else None,
     )  # fmt: skip

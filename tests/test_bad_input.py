@@ -181,6 +181,8 @@ def edited(**changes):
         (edited(version="0.0.1"), "was written by ccb 0.0.1"),
         (edited(version="new"), "not of the form major.minor.patch"),
         (edited(basis_hash="0" * 64), "another basis"),
+        (edited(time_step=0.0), "'time_step' must be a positive number, not 0.0"),
+        (edited(time_step="fast"), "'time_step' must be a positive number"),
         (lambda data: [data], "must be a JSON object"),
     ],
 )

@@ -25,6 +25,9 @@ def test_bench_schema():
     for fidelity in ("dynamic", "kinematic"):
         for workers in ("workers_1", "workers_all"):
             _check(report["walkouts_per_s"][fidelity][workers])
+    for fidelity in ("dynamic", "kinematic"):
+        assert set(report["startup_s"][fidelity]) == {"workers_1", "workers_all"}
+        assert all(v > 0 for v in report["startup_s"][fidelity].values())
     for key in ("montecarlo_per_s", "ratio_vs_montecarlo"):
         assert set(report[key]) == {"workers_1", "workers_all"}
         for figure in report[key].values():
@@ -40,7 +43,9 @@ def test_bench_schema():
         assert report[key] == {"swivel_chair": None, "table": None}  # not run at this scale
     fidelity = report["walkout_fidelity"]
     assert fidelity["reference_time_step"] < fidelity["time_step"]
-    for starts in ("uniform", "ready"):
-        assert set(fidelity[starts]["path_error_rad"]) == STATS
-        assert 0 <= fidelity[starts]["same_outcome"] <= 1
-    assert len(summary(report)) >= 11
+    for action in ("insert", "screw"):
+        for starts in ("uniform", "ready"):
+            figure = fidelity[action][starts]
+            assert set(figure["path_error_rad"]) == STATS
+            assert all(0 <= figure[k] <= 1 for k in ("same_outcome", "met", "met_reference"))
+    assert len(summary(report)) >= 14

@@ -1,5 +1,6 @@
 """Eq. 1, intervals, estimate tables and their files, checkpoints and walkout seeds."""
 
+import dataclasses
 import json
 import math
 import os
@@ -224,7 +225,7 @@ def test_best_is_precomputed():
 
 def test_summary_dict_shape():
     s = table().summary_dict()
-    assert list(s)[:9] == [
+    assert list(s)[:10] == [
         "action",
         "method",
         "fidelity",
@@ -232,6 +233,7 @@ def test_summary_dict_shape():
         "seed",
         "walkouts_per_composition",
         "starts",
+        "time_step",
         "seconds",
         "estimates",
     ]
@@ -266,10 +268,10 @@ def test_table_from_results_needs_every_composition():
 
 
 def test_save_load_round_trip(tmp_path):
-    t = table()
+    t = dataclasses.replace(table(), time_step=0.05)
     path = t.save(tmp_path / "insert.json")
     again = EstimateTable.load(path, basis=default_basis(), action="insert")
-    assert again == t and again.best() == t.best()
+    assert again == t and again.best() == t.best() and again.time_step == 0.05
     assert again.version == ccb.__version__ and again.basis_hash == default_basis().hash
     assert [p.name for p in tmp_path.iterdir()] == ["insert.json"]  # no temp file left
 
@@ -428,3 +430,11 @@ def test_walkout_seed_is_stable_distinct_and_63_bit():
     seeds = [walkout_seed(s, c.label, i) for s in range(3) for c in INSERT for i in range(50)]
     assert len(set(seeds)) == len(seeds)
     assert all(isinstance(x, int) and 0 <= x < 2**63 for x in seeds)
+
+
+def test_a_table_without_a_time_step_loads_as_not_recorded(tmp_path):
+    data = table().to_dict()
+    del data["time_step"]
+    path = tmp_path / "insert.json"
+    path.write_text(json.dumps(data))
+    assert EstimateTable.load(path, basis=default_basis(), action="insert").time_step is None

@@ -10,7 +10,7 @@ import time
 import pytest
 
 from ccb.basis import default_basis
-from ccb.diagrams.runner import cached_worker, run_walkouts
+from ccb.diagrams.runner import cached_worker, estimate, run_walkouts
 from ccb.diagrams.walkout import WalkoutConfig
 from ccb.errors import CcbError, EstimatesError, ExecutionError
 from ccb.estimates import EstimateTable, walkout_seed
@@ -161,3 +161,11 @@ def test_bad_runner_arguments(kwargs, error, message):
     with pytest.raises(error, match=message):
         run_walkouts(KINEMATIC, **args)
     assert issubclass(error, CcbError)
+
+
+def test_a_table_records_its_walkout_plant_step():
+    basis = default_basis()
+    dynamic = estimate(basis, "insert", n=1, seed=0, workers=1, progress=False, time_step=0.01)
+    kinematic = estimate(basis, "insert", fidelity="kinematic", n=1, workers=1, progress=False)
+    assert dynamic.time_step == 0.01 and kinematic.time_step is None
+    assert estimate(basis, "insert", n=1, workers=1, progress=False).time_step == 0.05
