@@ -40,8 +40,15 @@ Fidelity:
   multiple of dt). The composition looks one plant step ahead and its command acts at the
   update instant (`NullspaceComposition`'s timing note), so the arm is pulled to each
   command's end point within the step; SAP's PD and contact are implicit, hence stable at
-  this step. Measured against a dt = 0.002 s reference from the same starts
-  (`tests/test_fidelity.py` checks a bound): see the README's walkout fidelity table.
+  this step. Against a dt = 0.002 s reference from the same starts (`ccb bench`'s
+  `walkout_fidelity`; `tests/test_fidelity.py` checks a bound): from ready starts the same
+  outcomes and the arm's path within a few mrad; from uniform starts insert agrees, but
+  about a fifth of screw walkouts differ, most of them stalled in contact near the goal at
+  0.002 s and met at 0.05 s, so uniform screw estimates are optimistic by about 0.1 (the
+  README's note under Tables I and II). In contact a longer step is optimistic: from ready
+  starts bumped by U[-0.2, 0.2] rad, insert p̂ is 0.890 at 0.002 s and 1.000 at 0.05 s,
+  against 0.90 met in execution (which runs at 0.002 s). Estimates that must predict
+  execution (the shipped ready tables) are made at the station's step.
 - ``kinematic``: the same controllers and composer, the command integrated on the arm's
   kinematics with perfect tracking and no dynamics or contact.
 
