@@ -229,14 +229,21 @@ def _pivoted_qr(X, tol, tau):
             X[r, i] *= scale
         X[i, i] = beta
         for j in range(i + 1, m):  # H = I - τ v vᵀ, v = (1, X[i+1:, i])
-            s = X[i, j]
-            for r in range(i + 1, n):
-                s += X[r, i] * X[r, j]
-            s *= tau[i]
-            X[i, j] -= s
-            for r in range(i + 1, n):
-                X[r, j] -= s * X[r, i]
+            _reflect(X, i, tau[i], X, j)
     return min(n, m)
+
+
+@njit(cache=True)
+def _reflect(V, i, t, A, j):
+    """Column j of A times the Householder reflector H = I - t v vᵀ, v = (1, V[i+1:, i]),
+    on rows i and below, in place."""
+    s = A[i, j]
+    for r in range(i + 1, V.shape[0]):
+        s += V[r, i] * A[r, j]
+    s *= t
+    A[i, j] -= s
+    for r in range(i + 1, V.shape[0]):
+        A[r, j] -= s * V[r, i]
 
 
 @njit(cache=True)
@@ -257,13 +264,7 @@ def shrink(P, M, tol, X, tau, Q):
             Q[i, j] = 1.0 if i == j else 0.0
     for i in range(r - 1, -1, -1):
         for j in range(i, r):
-            s = Q[i, j]
-            for k in range(i + 1, n):
-                s += X[k, i] * Q[k, j]
-            s *= tau[i]
-            Q[i, j] -= s
-            for k in range(i + 1, n):
-                Q[k, j] -= s * X[k, i]
+            _reflect(X, i, tau[i], Q, j)
     for a in range(n):  # P is symmetric: make the upper triangle, mirror it
         for b in range(a, n):
             s = 0.0
