@@ -140,7 +140,6 @@ def _walkout_rate(fidelity: str, workers: int, scale: Scale, seed: int):
 def _montecarlo_rate(scale: Scale, seed: int):
     """(walkouts per wall second, final φ_a of each) by Drake's MonteCarloSimulation."""
     from pydrake.common import RandomGenerator
-    from pydrake.common.value import AbstractValue
     from pydrake.systems.analysis import MonteCarloSimulation, Simulator
     from pydrake.systems.framework import EventStatus
 
@@ -165,10 +164,7 @@ def _montecarlo_rate(scale: Scale, seed: int):
         context = d.CreateDefaultContext()
         goals = worker.goals(q_start, q_goal)
         d.GetInputPort("grasp").FixValue(context, worker.X_GF)
-        for name in composition.priority:
-            goal = goals[name]
-            value = [goal] if isinstance(goal, float) else AbstractValue.Make(goal)
-            d.GetInputPort(f"goal_{name}").FixValue(context, value)
+        d.set_goals(context, goals)
         simulator = Simulator(d, context)
         status = d.composer.GetOutputPort("status")
         sub = d.composer.GetMyContextFromRoot(context)
@@ -205,7 +201,6 @@ def _update_and_floor(scale: Scale) -> tuple[list[float], list[float], list[floa
     """Per-update µs of pos ◁ rot inside the walkout diagram, the same update outside it
     (the kinematic walkouts' loop), and the control plant's pose and Jacobian alone, by
     repetition (interleaved, so all three see the same load), at random configurations."""
-    from pydrake.common.value import AbstractValue
     from pydrake.multibody.tree import JacobianWrtVariable
 
     from ccb.models.baxter import baxter_control_plant, gripper_frame_name
@@ -227,8 +222,7 @@ def _update_and_floor(scale: Scale) -> tuple[list[float], list[float], list[floa
     # costs the plant its cache invalidation; that is timed alone and taken off.
     run = worker._simulation(composition)
     d, context = run.diagram, run.context
-    for name, goal in zip(composition.priority, goal_values, strict=True):
-        d.GetInputPort(f"goal_{name}").FixValue(context, AbstractValue.Make(goal))
+    d.set_goals(context, goals)
     context.SetTime(0.0)
     run.simulator.Initialize()
     desired, sub = d.composer.GetOutputPort("desired_state"), run.composer_context

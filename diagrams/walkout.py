@@ -340,6 +340,14 @@ class WalkoutDiagram(Diagram):
         builder.ExportOutput(self.scene_graph.get_query_output_port(), "query_object")
         builder.BuildInto(self)
 
+    def set_goals(self, context, goals: dict) -> None:
+        """Fix each controller's `goal_<name>` input in `context` from `goals` (name -> a
+        FrameGoal, or a joint angle [rad] as a float)."""
+        for name in self.controllers:
+            goal = goals[name]
+            value = [goal] if isinstance(goal, float) else AbstractValue.Make(goal)
+            self.GetInputPort(f"goal_{name}").FixValue(context, value)
+
     def set_target_pose(self, plant_context, X_WT: RigidTransform) -> None:
         """Place the (world-welded) target body at X_WT in `plant_context`."""
         self.plant.GetFrameByName(TARGET_ANCHOR).SetPoseInParentFrame(plant_context, X_WT)
@@ -587,10 +595,7 @@ class WalkoutWorker:
         d.plant.SetPositions(run.plant_context, d.arm, q_start)
         d.plant.SetVelocities(run.plant_context, d.arm, np.zeros(len(q_start)))
         d.set_target_pose(run.plant_context, X_WT)
-        for name in composition.priority:
-            goal = goals[name]
-            value = [goal] if isinstance(goal, float) else AbstractValue.Make(goal)
-            d.GetInputPort(f"goal_{name}").FixValue(context, value)
+        d.set_goals(context, goals)
         composer, sub, steps = d.composer, run.composer_context, self.config.steps
         period = composer.period
 

@@ -32,16 +32,23 @@ def _modules():
     return [found[name] for name in sorted(found)]
 
 
+def _unwrap(obj):
+    """The function behind a static or class method, a property or a cached property;
+    ``obj`` itself otherwise."""
+    if isinstance(obj, (staticmethod, classmethod)):
+        return obj.__func__
+    if isinstance(obj, property):
+        return obj.fget
+    if isinstance(obj, functools.cached_property):
+        return obj.func
+    return obj
+
+
 def _own_doc(obj) -> str | None:
     """The docstring ``obj`` itself carries (unwrapping static/class methods, properties and
     caches); None for a class without one, even if a base class or a generated signature
     would supply it."""
-    if isinstance(obj, (staticmethod, classmethod)):
-        obj = obj.__func__
-    if isinstance(obj, property):
-        obj = obj.fget
-    if isinstance(obj, functools.cached_property):
-        obj = obj.func
+    obj = _unwrap(obj)
     if inspect.isclass(obj):
         doc = obj.__dict__.get("__doc__")
         if doc and re.fullmatch(rf"{re.escape(obj.__name__)}\(.*\)", doc.strip(), re.S):
@@ -52,15 +59,10 @@ def _own_doc(obj) -> str | None:
 
 def _is_member(obj, module_name: str) -> bool:
     """True for a function-like class attribute written in ``module_name``."""
-    if isinstance(obj, (staticmethod, classmethod)):
-        obj = obj.__func__
-    elif isinstance(obj, property):
-        obj = obj.fget
-    elif isinstance(obj, functools.cached_property):
-        obj = obj.func
-    elif not inspect.isfunction(obj):
+    target = _unwrap(obj)
+    if target is obj and not inspect.isfunction(obj):
         return False
-    return obj is not None and getattr(obj, "__module__", None) == module_name
+    return target is not None and getattr(target, "__module__", None) == module_name
 
 
 def _public_names(module):
