@@ -16,6 +16,9 @@ limits times the update period, applied to the *commanded* configuration, and SN
 joint-centring task (Liégeois 1977), φ_c = Σ ((q − q_mid)/half_range)⁴ / 4, in the null space
 of all of them: it keeps the redundant joints off their limits, where gradient descent
 otherwise parks them in local minima, and it never disturbs a controller's objective.
+
+`CompiledUpdate` is `Composer.step` for controllers with compiled tasks, with the frame state
+and the controllers' steps in the same compiled call (``ccb.task_kernel.update``).
 """
 
 from __future__ import annotations
@@ -25,8 +28,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ccb import nullspace_kernel
+from ccb import nullspace_kernel, task_kernel
 from ccb.controllers import TaskStep
+from ccb.errors import ControllerError
 from ccb.nullspace import (
     DEFAULT_DAMPING,
     DEFAULT_THRESHOLD,
@@ -131,15 +135,25 @@ class Composer:
         NaN or infinity never leaves: a non-finite q_cmd, task or composed step gives the
         zero step, counted in ``progress.faults``, so the run ends on bad progress.
         """
-        s = self.settings
         phi = float(sum(t.normalized for t in steps))
         met = all(t.met for t in steps)
+        composed = None
+        if not met and not progress.bad_progress:
+            composed = self._compose(steps, q_cmd)
+        return self.judge(phi, met, composed, progress)
+
+    def judge(self, phi: float, met: bool, composed, progress: Progress) -> np.ndarray:
+        """The step to apply, given φ_a, whether every objective is met and the `composed`
+        step [rad] (None or non-finite when its inputs were); updates `progress` in place.
+        A met or already stuck run applies no step, whatever was composed."""
+        s = self.settings
         dq, dq2 = self._zero, 0.0  # dq2 = ‖dq‖² [rad²]
         if not met and not progress.bad_progress:
-            dq = self._compose(steps, q_cmd)
-            dq2 = math.inf if dq is None else float(dq @ dq)
-            if not math.isfinite(dq2):
-                dq, dq2 = self._zero, 0.0
+            dq2 = math.inf if composed is None else float(composed @ composed)
+            if math.isfinite(dq2):
+                dq = composed
+            else:
+                dq2 = 0.0
                 progress.faults += 1
         progress.updates += 1
         if progress.updates == 1:
@@ -152,3 +166,55 @@ class Composer:
         progress.phi, progress.met = phi, met
         progress.bad_progress = progress.bad_progress or (not met and stuck)
         return dq.copy() if dq is self._zero else dq
+
+
+class CompiledUpdate:
+    """A composition of compiled controllers (each with a `kernel`), updated in one call.
+
+    ``update(q, q_cmd, X_EF, tasks, progress)`` is ``Composer.step`` of the controllers'
+    steps at the measured q [rad], from the commanded q_cmd, for the frame X_EF (4 x 4) on
+    the arm's end frame, as one ``ccb.task_kernel.update``: the same arithmetic as the
+    controllers' own `step` and the Composer. ``tasks = pack(goals)`` holds the goals as the
+    kernel reads them; it changes only when a goal does.
+    """
+
+    def __init__(self, composer: Composer, controllers, chain: tuple[np.ndarray, np.ndarray]):
+        """`chain`: the arm's (fixed transforms, axes), as `ArmKinematics.chain`."""
+        self._composer = composer
+        self.controllers = tuple(controllers)
+        if not self.supports(self.controllers):
+            raise ControllerError("a compiled update needs controllers with a compiled task")
+        self._fixed, self._axes = chain
+        self._n = self._axes.shape[0]
+        params = [c.kernel_params() for c in self.controllers]
+        self._params = np.concatenate(params)
+        self._param_at = np.cumsum([0] + [len(p) for p in params])
+        self._kinds = [c.kernel for c in self.controllers]
+        s = composer.settings
+        self._constants = (composer._limits, s.centering > 0, *composer._settings)
+
+    @staticmethod
+    def supports(controllers) -> bool:
+        """Whether every controller has a compiled task."""
+        return all(getattr(c, "kernel", None) is not None for c in controllers)
+
+    def pack(self, goals) -> tuple[np.ndarray, np.ndarray]:
+        """Each controller's goal, in order (as its `step` takes it), packed for `update`:
+        (the goals, the composition's layout; ``ccb.task_kernel``)."""
+        n = self._n
+        packed = [c.packed_goal(g, n) for c, g in zip(self.controllers, goals, strict=True)]
+        rows = [task_kernel.rows(kind, g, n) for kind, g in zip(self._kinds, packed, strict=True)]
+        layout = [[len(packed)], self._kinds, np.cumsum([0] + rows)]
+        layout += [np.cumsum([0] + [len(g) for g in packed]), self._param_at]
+        return np.concatenate(packed), np.concatenate(layout).astype(np.int64)
+
+    def update(self, q, q_cmd, X_EF: np.ndarray, tasks, progress: Progress):
+        """(the joint step [rad], as `Composer.step`; each controller's φ̃); updates
+        `progress` in place."""
+        goals, spec = tasks
+        normalized = np.empty(len(self._kinds))
+        dq, phi, met = task_kernel.update(
+            q, q_cmd, self._fixed, self._axes, X_EF, spec, goals, self._params,
+            *self._constants, normalized,
+        )  # fmt: skip
+        return self._composer.judge(phi, met, dq, progress), normalized

@@ -1,10 +1,15 @@
-"""The control basis Φ: object-centric potential-field controllers (pure numpy).
+"""The control basis Φ: object-centric potential-field controllers.
 
 Each controller drives one frame F of the held part (its connection site, say) toward a goal
 by gradient descent on its potential φ. One update returns a :class:`TaskStep`: the task
 Jacobian J of F (riding rigidly on the gripper), the task-space step dx the controller asks
 for, φ, and whether its objective is met. The Drake LeafSystems in ``ccb.systems`` and the
-kinematic walkouts both call these, so the maths is tested without a diagram.
+walkouts both call these, so the maths is tested without a diagram.
+
+The built-in controllers' steps are compiled (``ccb.task_kernel``, named by their `kernel`),
+so that a walkout can run a whole composition update as one call; the classes here document
+the maths and pack their parameters and goals. A user's controller subclasses `Controller`
+and implements `step` in Python (its `kernel` stays None).
 
 Conventions: frame states are expressed in the world frame W; a spatial Jacobian has rows
 [ω; v] (angular first, as Drake's ``CalcJacobianSpatialVelocity``), one column per arm joint.
@@ -23,6 +28,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from ccb import task_kernel
 from ccb.errors import ControllerError
 
 
@@ -62,6 +68,7 @@ class Controller:
     kind: ClassVar[str] = ""
     goal_type: ClassVar[str] = "pose"  # "pose" (a FrameGoal or 4x4) or "joint" (angles)
     goal_size: ClassVar[int] = 1  # entries of a joint goal
+    kernel: ClassVar[int | None] = None  # its compiled task's kind in ccb.task_kernel
 
     def __post_init__(self):
         for name in ("tolerance", "gain", "max_step"):
@@ -73,7 +80,44 @@ class Controller:
 
     def step(self, frame: FrameState, goal) -> TaskStep:
         """One update: the task (J, dx), potentials and met, at `frame` towards `goal`."""
-        raise NotImplementedError
+        if self.kernel is None:
+            raise NotImplementedError(f"controller {self.kind!r} implements no step")
+        q = np.ascontiguousarray(frame.q, dtype=float)
+        goal = self.packed_goal(goal, len(q))
+        m = task_kernel.rows(self.kernel, goal, len(q))
+        J, dx = np.empty((m, len(q))), np.empty(m)
+        phi, normalized, met = task_kernel.task(
+            self.kernel,
+            np.ascontiguousarray(frame.R_WF, dtype=float),
+            np.ascontiguousarray(frame.p_WF, dtype=float),
+            np.ascontiguousarray(frame.J_WF, dtype=float),
+            q, goal, self.kernel_params(), J, dx,
+        )  # fmt: skip
+        return TaskStep(J, dx, phi, normalized, met)
+
+    def kernel_params(self) -> np.ndarray:
+        """This controller's parameters as its compiled task reads them (read-only)."""
+        if (params := self.__dict__.get("_params")) is None:
+            params = np.array([self.tolerance, self.gain, self.max_step, *self._extra_params()])
+            params.flags.writeable = False
+            object.__setattr__(self, "_params", params)
+        return params
+
+    def _extra_params(self) -> tuple[float, ...]:
+        return ()
+
+    def packed_goal(self, goal, n: int) -> np.ndarray:
+        """`goal` as the compiled task reads it, for n arm joints: a frame goal packed
+        (`FrameGoal.packed`), a joint goal as a vector of its `goal_size` angles [rad]."""
+        if self.goal_type != "joint":
+            return FrameGoal.of(goal).packed
+        size = n if self.kernel == task_kernel.JOINT else self.goal_size  # J = I: n angles
+        packed = np.ascontiguousarray(np.atleast_1d(np.asarray(goal, dtype=float)).ravel())
+        if packed.shape != (size,):
+            raise ControllerError(
+                f"a {self.kind} goal holds {size} joint angle(s), not {packed.shape[0]}"
+            )
+        return packed
 
 
 @dataclass(frozen=True)
@@ -87,6 +131,25 @@ class FrameGoal:
 
     X_WG: np.ndarray  # (4, 4)
     angles: tuple[float, ...] | None = None
+
+    @property
+    def packed(self) -> np.ndarray:
+        """This goal as a compiled task reads it (read-only; ``ccb.task_kernel``): X_WG
+        row-major, its symmetry, then the allowed yaws [rad]."""
+        if (packed := self.__dict__.get("_packed")) is None:
+            X = np.asarray(self.X_WG, dtype=float)
+            if X.shape != (4, 4):
+                raise ControllerError(f"a goal pose is a 4x4 matrix, not of shape {X.shape}")
+            if self.angles is None:
+                symmetry, yaws = task_kernel.EXACT, []
+            elif not self.angles:
+                symmetry, yaws = task_kernel.ANY_YAW, []
+            else:
+                symmetry, yaws = task_kernel.YAWS, self._radians()
+            packed = np.concatenate([X.ravel(), [symmetry], yaws])
+            packed.flags.writeable = False
+            self.__dict__["_packed"] = packed
+        return packed
 
     @staticmethod
     def of(goal) -> FrameGoal:
@@ -130,17 +193,6 @@ class FrameGoal:
             X.flags.writeable = False
         return X
 
-    def _nearest_rotation(self, R_WF: np.ndarray) -> np.ndarray:
-        """The rotation (3x3, contiguous) of `nearest(R_WF)`, for a goal with allowed angles
-        or an exact one."""
-        key = -1 if self.angles is None else self._nearest_angle(R_WF)
-        cache = self.__dict__.setdefault("_turned_rotations", {})
-        if (R := cache.get(key)) is None:
-            X = self.X_WG if key < 0 else self._turned(key)
-            R = cache[key] = np.ascontiguousarray(X[:3, :3])
-            R.flags.writeable = False
-        return R
-
     def _radians(self) -> list[float]:
         if (r := self.__dict__.get("_rad")) is None:
             r = self.__dict__["_rad"] = [math.radians(a) for a in self.angles]
@@ -153,110 +205,72 @@ class FrameGoal:
         X[:3, :3] = X[:3, :3] @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         return X
 
-    def rotation_task(self, R_WF: np.ndarray, J_w: np.ndarray):
-        """(error ω [rad], its Jacobian rows) for aligning F with this goal."""
-        R_WG = self.X_WG[:3, :3]
-        if self.angles == ():
-            z_f, z_g = R_WF[:, 2], R_WG[:, 2]
-            (a0, a1, a2), (b0, b1, b2) = z_f.tolist(), z_g.tolist()
-            axis = np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])  # z_f × z_g
-            s, c = math.sqrt(axis @ axis), float(z_f @ z_g)
-            angle = math.atan2(s, c)
-            if s < 1e-12:
-                w = np.zeros(3) if c > 0 else math.pi * R_WG[:, 0]
-            else:
-                w = angle / s * axis
-            P = R_WG[:, :2].T  # only the two rotations that tilt z matter
-            return P @ w, P @ J_w
-        return rotation_error(R_WF, self._nearest_rotation(R_WF)), J_w
-
-
-def _gain_step(e: np.ndarray, size: float, gain: float, cap: float) -> np.ndarray:
-    """gain · e, shortened to length `cap` if longer; `size` is ‖e‖ (already known)."""
-    return e * (cap / size if gain * size > cap else gain)
-
 
 def rotation_error(R_WF: np.ndarray, R_WGoal: np.ndarray) -> np.ndarray:
-    """Axis times angle [rad] of R_goal R⁻¹ in the world frame: the ω that aligns F."""
-    R = R_WGoal @ R_WF.T
-    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
-    cos = max(-1.0, min(1.0, (r00 + r11 + r22 - 1.0) / 2.0))
-    angle = math.acos(cos)
-    w = np.array([r21 - r12, r02 - r20, r10 - r01])
-    if angle < 1e-9:
-        return 0.5 * w
-    if math.pi - angle < 1e-6:  # near π the skew part vanishes: take the axis from R + I
-        k = int(np.argmax(np.diag(R)))
-        axis = (R[:, k] + np.eye(3)[:, k]) / math.sqrt(2.0 * (1.0 + R[k, k]))
-        return angle * axis
-    return angle / (2.0 * math.sin(angle)) * w
+    """Axis times angle [rad] of R_goal R⁻¹ in the world frame: the ω that aligns F (near π,
+    the axis from R + I, where the skew part vanishes)."""
+    w = np.empty(3)
+    task_kernel.rotation_error(
+        np.ascontiguousarray(R_WF, dtype=float), np.ascontiguousarray(R_WGoal, dtype=float), w
+    )
+    return w
 
 
 @dataclass(frozen=True)
 class PositionController(Controller):
-    """φ_pos = ½‖p − p_goal‖²; drives F's origin [m] with the translational Jacobian."""
+    """φ_pos = ½‖p − p_goal‖²; drives F's origin [m] with the translational Jacobian.
+
+    Step: dx = gain · e along e = p_goal − p [m], shortened to max_step; met when ‖e‖ ≤
+    tolerance.
+    """
 
     tolerance: float = 0.005  # [m]
     max_step: float = 0.02  # [m] per update
     kind: ClassVar[str] = "pos"
-
-    def step(self, frame: FrameState, goal) -> TaskStep:
-        """Move the frame's origin towards the goal position: dx [m] along e, capped."""
-        e = FrameGoal.of(goal).p - frame.p_WF
-        dist = math.sqrt(float(e @ e))
-        dx = _gain_step(e, dist, self.gain, self.max_step)
-        n = (dist / self.tolerance) ** 2
-        return TaskStep(frame.J_WF[3:], dx, 0.5 * dist * dist, n, dist <= self.tolerance)
+    kernel: ClassVar[int] = task_kernel.POSITION
 
 
 @dataclass(frozen=True)
 class RotationController(Controller):
-    """φ_rot = 2 arccos(|q·q_goal|), commanded by q⁻¹q_goal as an angular step [rad]."""
+    """φ_rot = 2 arccos(|q·q_goal|), commanded by q⁻¹q_goal as an angular step [rad].
+
+    Step: dx = gain · ω along the angle-axis error ω (`rotation_error`) to the goal's nearest
+    allowed orientation, shortened to max_step, with the angular Jacobian rows. A goal that
+    allows any yaw (`FrameGoal` angles ()) aligns the z axes only: ω projected on the goal's
+    x and y axes, two rows. Met when the angle ‖ω‖ ≤ tolerance.
+    """
 
     tolerance: float = 0.05  # [rad]
     max_step: float = 0.1  # [rad] per update
     kind: ClassVar[str] = "rot"
-
-    def step(self, frame: FrameState, goal) -> TaskStep:
-        """Turn the frame towards the goal orientation: dx [rad] along the angle-axis error."""
-        w, J = FrameGoal.of(goal).rotation_task(frame.R_WF, frame.J_WF[:3])
-        angle = math.sqrt(float(w @ w))  # = 2 arccos(|q·q_goal|)
-        dx = _gain_step(w, angle, self.gain, self.max_step)
-        n = (angle / self.tolerance) ** 2
-        return TaskStep(J, dx, angle, n, angle <= self.tolerance)
+    kernel: ClassVar[int] = task_kernel.ROTATION
 
 
 @dataclass(frozen=True)
 class PoseController(Controller):
-    """φ_6Dpose = ½‖x − x_goal‖² over SE(3), x = (rotation vector [rad], position [m])."""
+    """φ_6Dpose = ½‖x − x_goal‖² over SE(3), x = (rotation vector [rad], position [m]).
+
+    Step: [ω; v], the rotation controller's rows over the position controller's, each part
+    capped at its own max step; met when both are within their tolerances.
+    """
 
     tolerance: float = 0.005  # [m] on the position
     angle_tolerance: float = 0.05  # [rad] on the rotation
     max_step: float = 0.02  # [m] per update; the rotation is capped at max_angle_step
     max_angle_step: float = 0.1  # [rad] per update
     kind: ClassVar[str] = "pose"
+    kernel: ClassVar[int] = task_kernel.POSE
 
-    def step(self, frame: FrameState, goal) -> TaskStep:
-        """Both: the 6D step [ω; v] towards the goal pose, each part capped."""
-        goal = FrameGoal.of(goal)
-        w, J_w = goal.rotation_task(frame.R_WF, frame.J_WF[:3])
-        e = goal.p - frame.p_WF
-        angle, dist = math.sqrt(float(w @ w)), math.sqrt(float(e @ e))
-        dx = np.concatenate(
-            [
-                _gain_step(w, angle, self.gain, self.max_angle_step),
-                _gain_step(e, dist, self.gain, self.max_step),
-            ]
-        )
-        n = (dist / self.tolerance) ** 2 + (angle / self.angle_tolerance) ** 2
-        met = dist <= self.tolerance and angle <= self.angle_tolerance
-        J = np.vstack([J_w, frame.J_WF[3:]])
-        return TaskStep(J, dx, 0.5 * (dist * dist + angle * angle), n, met)
+    def _extra_params(self) -> tuple[float, ...]:
+        return (self.angle_tolerance, self.max_angle_step)
 
 
 @dataclass(frozen=True)
 class ScrewController(Controller):
     """φ_screw = ½(q_wrist − q_goal)²: turns the wrist roll joint only [rad].
+
+    Step: gain · e on that joint, e = q_goal − q_wrist, clamped to ±max_step (a non-finite
+    error stays non-finite: the composer's fault); met when |e| ≤ tolerance.
 
     The goal is the absolute wrist angle q_goal = q_init + θ, fixed when the action starts
     (:meth:`goal_from`); θ turns the other way when q_init + θ would pass a joint limit.
@@ -268,16 +282,15 @@ class ScrewController(Controller):
     joint: int = 6  # the wrist roll (w2) among the arm's joints s0..w2
     kind: ClassVar[str] = "screw"
     goal_type: ClassVar[str] = "joint"
+    kernel: ClassVar[int] = task_kernel.SCREW
 
-    def step(self, frame: FrameState, goal) -> TaskStep:
-        """Turn the wrist roll towards its goal angle [rad], capped at max_step."""
-        e = float(goal) - float(frame.q[self.joint])
-        J = np.zeros((1, frame.q.shape[0]))
-        J[0, self.joint] = 1.0
-        ask = self.gain * e  # a NaN or infinite error stays non-finite: the composer's fault
-        dx = np.array([max(-self.max_step, min(self.max_step, ask)) if math.isfinite(ask) else ask])
-        n = (e / self.tolerance) ** 2
-        return TaskStep(J, dx, 0.5 * e * e, n, abs(e) <= self.tolerance)
+    def __post_init__(self):
+        super().__post_init__()
+        if not (isinstance(self.joint, int) and 0 <= self.joint < 7):
+            raise ControllerError(f"screw joint must be an arm joint 0..6, not {self.joint!r}")
+
+    def _extra_params(self) -> tuple[float, ...]:
+        return (float(self.joint),)
 
     def goal_from(self, q_init: float, q_lo: float, q_hi: float) -> float:
         """q_init + θ [rad], or q_init − θ when that one stays within [q_lo, q_hi]."""
@@ -294,6 +307,9 @@ class JointController(Controller):
     Not one of the paper's Φ: the supervisor's moves use it to reach an IK solution of the
     move's pose, a straight line in joint space that avoids the pose controller's local
     minima on the way to a grasp.
+
+    Step: gain · e on every joint, e = q_goal − q, scaled down so that the largest is at most
+    max_step; J = I; met when the largest |e| ≤ tolerance.
     """
 
     tolerance: float = 0.002  # [rad] on the largest joint error (~2 mm at the gripper)
@@ -301,16 +317,7 @@ class JointController(Controller):
     kind: ClassVar[str] = "joint"
     goal_type: ClassVar[str] = "joint"
     goal_size: ClassVar[int] = 7
-
-    def step(self, frame: FrameState, goal) -> TaskStep:
-        """Move every joint towards the goal configuration [rad], the largest step capped."""
-        e = np.asarray(goal, dtype=float) - frame.q
-        worst = float(np.abs(e).max())
-        dx = self.gain * e
-        if self.gain * worst > self.max_step:
-            dx *= self.max_step / (self.gain * worst)
-        n = (worst / self.tolerance) ** 2
-        return TaskStep(np.eye(len(e)), dx, 0.5 * float(e @ e), n, worst <= self.tolerance)
+    kernel: ClassVar[int] = task_kernel.JOINT
 
 
 CONTROLLER_KINDS: dict[str, type[Controller]] = {}

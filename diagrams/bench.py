@@ -18,9 +18,11 @@ Every figure is ``{"median", "min", "max", "repeats"}`` over ``repeats`` repetit
   repetition.
 - ``update_us``: one controller-and-composition update of ``pos ◁ rot`` inside the walkout
   diagram, at random configurations: the desired state the plant samples at an update
-  instant, through the controllers' task ports (frame state, step) and the composition,
-  less the plant's own cost of being set to a new q (timed alone);
-  ``update_bare_us``: the same update outside any diagram (the kinematic walkouts' loop);
+  instant, computed by the walkout's `CompiledComposition` (arm state, goal and grasp
+  inputs; frame state, controllers and composition in one compiled call), less the plant's
+  own cost of being set to a new q (timed alone);
+  ``update_bare_us``: the same update outside any diagram (the kinematic walkouts' loop,
+  `CompiledUpdate`);
   ``floor_us``: the control plant's own SetPositions + CalcPoseInWorld +
   CalcJacobianSpatialVelocity for that frame; ``update_over_floor``: update_us / floor_us.
 - ``plant_step_us``: one step of the walkout plant alone (`WalkoutConfig.time_step`, one per
@@ -60,7 +62,7 @@ from importlib import metadata
 import numpy as np
 
 from ccb.basis import default_basis
-from ccb.composer import Composer, Progress
+from ccb.composer import CompiledUpdate, Composer, Progress
 from ccb.composition import Composition
 from ccb.estimates import load_estimates, walkout_seed
 from ccb.stats import Outcome
@@ -217,9 +219,9 @@ def _update_and_floor(scale: Scale) -> tuple[list[float], list[float], list[floa
     qs = rng.uniform(kin.q_lo, kin.q_hi, (scale.configurations, kin.num_joints))
 
     # In the diagram: the desired state the plant samples at an update instant (no update
-    # yet, so one is due), for a new measured q each time: the controllers' task outputs
-    # (frame state, step) and the composition, through their ports and caches. Setting q
-    # costs the plant its cache invalidation; that is timed alone and taken off.
+    # yet, so one is due), for a new measured q each time: the compiled composition, through
+    # its ports and caches. Setting q costs the plant its cache invalidation; that is timed
+    # alone and taken off.
     run = worker._simulation(composition)
     d, context = run.diagram, run.context
     d.set_goals(context, goals)
@@ -237,11 +239,12 @@ def _update_and_floor(scale: Scale) -> tuple[list[float], list[float], list[floa
         for q in qs:
             plant.SetPositions(plant_context, arm, q)
 
+    compiled = CompiledUpdate(composer, controllers, kin.chain)
+    tasks, X_EF = compiled.pack(goal_values), X_GF.GetAsMatrix4()
+
     def bare():
         for q in qs:
-            frame = kin.frame_state(q, X_GF)
-            steps = [c.step(frame, g) for c, g in zip(controllers, goal_values, strict=True)]
-            composer.step(steps, q, Progress())
+            compiled.update(q, q, X_EF, tasks, Progress())
 
     control, joints = baxter_control_plant(kin.side)
     control_context = control.CreateDefaultContext()

@@ -52,6 +52,11 @@ Fidelity:
 - ``kinematic``: the same controllers and composer, the command integrated on the arm's
   kinematics with perfect tracking and no dynamics or contact.
 
+Both run a composition update as one compiled call (`CompiledComposition`, and its
+`CompiledUpdate` in the kinematic loop) when every controller has a compiled task, as the
+built-in ones do; a user's Python controller runs through `ControllerSystem`s (the same
+commands, bit for bit, at several times the cost).
+
 A `WalkoutWorker` builds its diagrams once and reuses one Simulator and context per
 composition across walkouts: it resets time and state, fixes the goals, calls
 `Initialize()`, and a monitor stops the run early.
@@ -76,7 +81,7 @@ from pydrake.multibody.tree import FixedOffsetFrame, PdControllerGains
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus
 
-from ccb.composer import Composer, ComposerSettings, Progress
+from ccb.composer import CompiledUpdate, Composer, ComposerSettings, Progress
 from ccb.composition import Composition
 from ccb.controllers import FrameGoal, controllers_from_basis
 from ccb.errors import ControllerError, ModelError
@@ -94,7 +99,7 @@ from ccb.models.baxter import (
 )
 from ccb.models.furniture import load_furniture, make_parser, part_sdf
 from ccb.stats import Outcome
-from ccb.systems.composition import NullspaceComposition
+from ccb.systems.composition import CompiledComposition, NullspaceComposition
 from ccb.systems.controllers import ControllerSystem
 from ccb.systems.kinematics import ArmKinematics
 
@@ -311,25 +316,27 @@ class WalkoutDiagram(Diagram):
             builder, config, task, composition is not None, X_WT
         )
         self.composer = None
-        self.controllers: dict[str, ControllerSystem] = {}
+        self.controllers: dict[str, ControllerSystem] = {}  # empty when compiled
+        self.goal_names = () if composition is None else composition.priority
         if composition is not None:
             kin = kinematics or ArmKinematics(config.side)
-            composer = builder.AddSystem(
-                NullspaceComposition(composition, kin, config.settings, config.time_step)
-            )
             arm_state = self.plant.get_state_output_port(self.arm)
+            chosen = [controllers[name] for name in composition.priority]
+            if CompiledUpdate.supports(chosen):
+                composer = builder.AddSystem(
+                    CompiledComposition(
+                        composition, kin, controllers, config.settings, config.time_step
+                    )
+                )
+                for name in composition.priority:
+                    builder.ExportInput(composer.GetInputPort(f"goal_{name}"), f"goal_{name}")
+                builder.ExportInput(composer.GetInputPort("grasp"), "grasp")
+            else:  # a user's controller, in Python: ControllerSystems feed the composition
+                composer = builder.AddSystem(
+                    NullspaceComposition(composition, kin, config.settings, config.time_step)
+                )
+                self._add_controller_systems(builder, composer, composition, controllers, kin)
             builder.Connect(arm_state, composer.GetInputPort("arm_state"))
-            grasp = None  # one input for all controllers: they share one frame state per q
-            for name in composition.priority:
-                system = builder.AddSystem(ControllerSystem(name, controllers[name], kin))
-                builder.Connect(arm_state, system.GetInputPort("arm_state"))
-                builder.Connect(system.GetOutputPort("task"), composer.GetInputPort(f"task_{name}"))
-                builder.ExportInput(system.GetInputPort("goal"), f"goal_{name}")
-                if grasp is None:
-                    grasp = builder.ExportInput(system.GetInputPort("grasp"), "grasp")
-                else:
-                    builder.ConnectInput(grasp, system.GetInputPort("grasp"))
-                self.controllers[name] = system
             desired = self.plant.get_desired_state_input_port(self.arm)
             builder.Connect(composer.GetOutputPort("desired_state"), desired)
             self.composer = composer
@@ -340,10 +347,24 @@ class WalkoutDiagram(Diagram):
         builder.ExportOutput(self.scene_graph.get_query_output_port(), "query_object")
         builder.BuildInto(self)
 
+    def _add_controller_systems(self, builder, composer, composition, controllers, kin) -> None:
+        arm_state = self.plant.get_state_output_port(self.arm)
+        grasp = None  # one input for all controllers: they share one frame state per q
+        for name in composition.priority:
+            system = builder.AddSystem(ControllerSystem(name, controllers[name], kin))
+            builder.Connect(arm_state, system.GetInputPort("arm_state"))
+            builder.Connect(system.GetOutputPort("task"), composer.GetInputPort(f"task_{name}"))
+            builder.ExportInput(system.GetInputPort("goal"), f"goal_{name}")
+            if grasp is None:
+                grasp = builder.ExportInput(system.GetInputPort("grasp"), "grasp")
+            else:
+                builder.ConnectInput(grasp, system.GetInputPort("grasp"))
+            self.controllers[name] = system
+
     def set_goals(self, context, goals: dict) -> None:
         """Fix each controller's `goal_<name>` input in `context` from `goals` (name -> a
         FrameGoal, or a joint angle [rad] as a float)."""
-        for name in self.controllers:
+        for name in self.goal_names:
             goal = goals[name]
             value = [goal] if isinstance(goal, float) else AbstractValue.Make(goal)
             self.GetInputPort(f"goal_{name}").FixValue(context, value)
@@ -561,11 +582,20 @@ class WalkoutWorker:
         """Integrate the composed command with perfect tracking; no dynamics, no contact."""
         kin = self.kinematics
         composer = Composer(kin.q_lo, kin.q_hi, kin.v_max, self.config.settings)
-        # (controller step, goal) pairs and bound methods: the loop body is the hot path.
-        pairs = [(self.controllers[n].step, goals[n]) for n in composition.priority]
-        frame_state, compose, X_GF = kin.frame_state, composer.step, self.X_GF
+        controllers = [self.controllers[n] for n in composition.priority]
         q = np.array(q_start, dtype=float)
         progress = Progress()
+        if CompiledUpdate.supports(controllers):  # the hot path: one compiled call an update
+            compiled = CompiledUpdate(composer, controllers, kin.chain)
+            tasks = compiled.pack([goals[n] for n in composition.priority])
+            X_GF = self.X_GF.GetAsMatrix4()
+            for _ in range(self.config.steps):
+                q = q + compiled.update(q, q, X_GF, tasks, progress)[0]
+                if progress.done:
+                    break
+            return progress
+        pairs = [(c.step, goals[n]) for c, n in zip(controllers, composition.priority, strict=True)]
+        frame_state, compose, X_GF = kin.frame_state, composer.step, self.X_GF
         for _ in range(self.config.steps):
             frame = frame_state(q, X_GF)
             q = q + compose([step(frame, goal) for step, goal in pairs], q, progress)

@@ -28,6 +28,11 @@ composer counts it in `faults`, and the run ends on bad progress), and a non-fin
 joint angle at a restart is replaced by the last commanded one (or mid-range), also a fault.
 
 Outputs: `desired_state` [q (n), v (n)] and `status` [φ_a, met, bad_progress, updates, φ̃_1..φ̃_k].
+
+`CompiledComposition` is the same system with the controllers inside: for controllers with a
+compiled task (every built-in kind) it takes their goals and the grasp instead of k task
+inputs, and computes an update in one compiled call, bit for bit the commands of
+ControllerSystems feeding a NullspaceComposition. Walkouts run it.
 """
 
 from __future__ import annotations
@@ -36,11 +41,12 @@ import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
 
-from ccb.composer import Composer, ComposerSettings, Progress
+from ccb.composer import CompiledUpdate, Composer, ComposerSettings, Progress
 from ccb.composition import Composition
-from ccb.controllers import TaskStep
+from ccb.controllers import FrameGoal, TaskStep
 from ccb.errors import ControllerError
 from ccb.systems.kinematics import ArmKinematics
 
@@ -76,11 +82,7 @@ class NullspaceComposition(LeafSystem):
         n = self._n = kinematics.num_joints
         k = self._k = len(composition)
         self._arm_state = self.DeclareVectorInputPort("arm_state", 2 * n)
-        placeholder = AbstractValue.Make(TaskStep(np.zeros((1, n)), np.zeros(1), 0.0, 0.0, False))
-        self._tasks = [
-            self.DeclareAbstractInputPort(f"task_{name}", placeholder)
-            for name in composition.priority
-        ]
+        self._declare_task_inputs(composition, kinematics)
         # Indices into the state vector.
         (
             self._T, self._U, self._MET, self._BAD, self._PHI, self._BEST, self._STALL,
@@ -103,6 +105,20 @@ class NullspaceComposition(LeafSystem):
         self.DeclareVectorOutputPort(
             "status", 4 + k, self._calc_status, prerequisites_of_calc={self.xd_ticket()}
         )
+
+    def _declare_task_inputs(self, composition: Composition, kinematics: ArmKinematics) -> None:
+        n = kinematics.num_joints
+        placeholder = AbstractValue.Make(TaskStep(np.zeros((1, n)), np.zeros(1), 0.0, 0.0, False))
+        self._tasks = [
+            self.DeclareAbstractInputPort(f"task_{name}", placeholder)
+            for name in composition.priority
+        ]
+
+    def _command(self, context, q_cmd: np.ndarray, progress: Progress):
+        """(the joint step [rad] from q_cmd, each controller's φ̃): `Composer.step` of the
+        controllers' tasks, from their ports."""
+        steps = [port.Eval(context) for port in self._tasks]
+        return self._composer.step(steps, q_cmd, progress), [t.normalized for t in steps]
 
     def _fresh(self, context, step: float = -1.0, previous: np.ndarray | None = None) -> np.ndarray:
         n = self._n
@@ -142,10 +158,9 @@ class NullspaceComposition(LeafSystem):
                 return None
             if step != x[self._STEP]:
                 x = self._fresh(context, step, x)
-        steps = [port.Eval(context) for port in self._tasks]
         progress = self._progress_of(x)
         q_to = x[n : 2 * n].copy()
-        dq = self._composer.step(steps, q_to, progress)
+        dq, normalized = self._command(context, q_to, progress)
         x[:n] = q_to
         x[n : 2 * n] = q_to + dq
         x[self._T] = context.get_time()
@@ -157,7 +172,7 @@ class NullspaceComposition(LeafSystem):
         x[self._PHI], x[self._BEST], x[self._STALL] = progress.phi, progress.best, progress.stall
         x[self._PHI0] = progress.phi_start
         x[self._FAULTS] = progress.faults
-        x[-k:] = [t.normalized for t in steps]
+        x[-k:] = normalized
         return x
 
     def _progress_of(self, x: np.ndarray) -> Progress:
@@ -216,3 +231,62 @@ class NullspaceComposition(LeafSystem):
                 zip(self.composition.priority, map(float, x[-self._k :]), strict=True)
             ),
         }
+
+
+class CompiledComposition(NullspaceComposition):
+    """A `NullspaceComposition` that runs its controllers itself, compiled, in one call an
+    update (`ccb.composer.CompiledUpdate`): the same commands as k `ControllerSystem`s feeding
+    a NullspaceComposition, at a fraction of the cost, for controllers with a compiled task
+    (every built-in kind). What a walkout runs; a diagram that needs each controller's own
+    ports (command, potential, converged) uses the ControllerSystems.
+
+    Inputs: `arm_state`, `step` as the NullspaceComposition's; `goal_<name>` per controller
+    (as `ControllerSystem`'s goal) and `grasp` (X_GF, the controlled frame in the gripper
+    frame) in place of the task inputs. Outputs: the NullspaceComposition's.
+    """
+
+    def __init__(
+        self,
+        composition: Composition,
+        kinematics: ArmKinematics,
+        controllers,
+        settings: ComposerSettings | None = None,
+        plant_time_step: float = 0.0,
+    ):
+        """`controllers`: name -> Controller, for every name of the composition."""
+        self._controllers = [controllers[name] for name in composition.priority]
+        if not CompiledUpdate.supports(self._controllers):
+            raise ControllerError(
+                f"composition {composition.label} has a controller without a compiled task; "
+                "use ControllerSystems and a NullspaceComposition"
+            )
+        super().__init__(composition, kinematics, settings, plant_time_step)
+        self._compiled = CompiledUpdate(self._composer, self._controllers, kinematics.chain)
+
+    def _declare_task_inputs(self, composition: Composition, kinematics: ArmKinematics) -> None:
+        self._goals = []
+        for name, controller in zip(composition.priority, self._controllers, strict=True):
+            if controller.goal_type == "joint":
+                port = self.DeclareVectorInputPort(f"goal_{name}", controller.goal_size)
+            else:
+                port = self.DeclareAbstractInputPort(
+                    f"goal_{name}", AbstractValue.Make(FrameGoal(np.eye(4)))
+                )
+            self._goals.append(port)
+        self._grasp = self.DeclareAbstractInputPort("grasp", AbstractValue.Make(RigidTransform()))
+        # The goals packed and X_GF as a matrix: recomputed only when an input changes.
+        inputs = {self.input_port_ticket(p.get_index()) for p in (*self._goals, self._grasp)}
+        self._packed = self.DeclareCacheEntry(
+            "packed goals and grasp",
+            ValueProducer(lambda: AbstractValue.Make(None), self._calc_tasks),
+            prerequisites_of_calc=inputs,
+        )
+
+    def _calc_tasks(self, context, value: AbstractValue) -> None:
+        goals = [port.Eval(context) for port in self._goals]
+        value.set_value((self._compiled.pack(goals), self._grasp.Eval(context).GetAsMatrix4()))
+
+    def _command(self, context, q_cmd: np.ndarray, progress: Progress):
+        tasks, X_GF = self._packed.Eval(context)
+        q = self._arm_state.Eval(context)[: self._n]
+        return self._compiled.update(q, q_cmd, X_GF, tasks, progress)

@@ -3,7 +3,9 @@
 Controllers are object-centric: they drive a frame F of the held part (its connection site),
 which rides rigidly on the gripper frame G through the grasp, X_GF. Its Jacobian is the
 gripper's, taken about F's origin. Poses and Jacobians come from a Baxter-only plant (never
-the simulated station), as the `manipulation` package does with its controller plant.
+the simulated station), as the `manipulation` package does with its controller plant: the
+controllers' frame state evaluates the plant's arm chain, read from it once, in compiled code
+(`ccb.chain_kernel`; checked against the plant when built), IK and sampling use the plant.
 """
 
 from __future__ import annotations
@@ -14,11 +16,13 @@ import numpy as np
 from pydrake.math import RigidTransform
 from pydrake.multibody.tree import JacobianWrtVariable
 
+from ccb import chain_kernel
 from ccb.controllers import FrameState
-from ccb.errors import ControllerError
+from ccb.errors import ControllerError, ModelError
 from ccb.models.baxter import baxter_control_plant, gripper_frame_name
 
 IK_LIMIT_MARGIN = 0.15  # [rad] an IK solution keeps from every joint limit
+CHAIN_TOLERANCE = 1e-9  # [m, rad] the compiled chain's largest allowed difference from Drake's
 
 
 def _as_slice(index: np.ndarray):
@@ -55,6 +59,7 @@ class ArmKinematics:
         self._memo_q = None
         self._memo_key = b""  # the bytes of the memoised q: a cheap exact comparison
         self._memo: dict = {}
+        self._chain = self._read_chain(joints)
         shoulder = self.plant.GetJointByName(f"{side}_s1").frame_on_parent()
         self.p_WShoulder = shoulder.CalcPoseInWorld(self._context).translation()  # [m]
         rng = np.random.default_rng(0)  # the reach, sampled once, deterministically
@@ -74,19 +79,20 @@ class ArmKinematics:
             )
 
     @property
+    def chain(self) -> tuple[np.ndarray, np.ndarray]:
+        """The arm as compiled code evaluates it (`ccb.chain_kernel.frame_kinematics`): its
+        fixed transforms and joint axes, ending at the gripper frame."""
+        return self._chain
+
+    @property
     def num_joints(self) -> int:
         """The arm's joints (7)."""
         return len(self._q_index)
 
     def _set(self, q: np.ndarray) -> None:
-        q = np.asarray(q, dtype=float)
-        key = q.tobytes()
-        if key != self._memo_key or self._memo_q is None:
-            self._q[self._q_at] = q
-            self.plant.SetPositions(self._context, self._q)
-            self._memo_q = q.copy()
-            self._memo_key = key
-            self._memo.clear()
+        """Put the plant's arm at q [rad] (for the Drake queries: poses, IK)."""
+        self._q[self._q_at] = q
+        self.plant.SetPositions(self._context, self._q)
 
     def gripper_pose(self, q: np.ndarray) -> RigidTransform:
         """X_WG of the gripper frame at arm angles q [rad]."""
@@ -109,28 +115,54 @@ class ArmKinematics:
                 return FrameState(
                     np.full((3, 3), nan), np.full(3, nan), np.full((6, n), nan), q.copy()
                 )
-            self._q[self._q_at] = q
-            self.plant.SetPositions(self._context, self._q)
-            self._memo_q, self._memo_key = q.copy(), key
+            self._memo_q, self._memo_key = q.copy(), key  # a contiguous copy, for the kernel
             self._memo.clear()
         # By value: a port hands each controller its own copy of the same grasp.
-        grasp = X_GF.GetAsMatrix34().tobytes()
+        X = X_GF.GetAsMatrix4()
+        grasp = X.tobytes()
         if (hit := self._memo.get(grasp)) is not None:
             return hit
-        X_WF = self._gripper.CalcPoseInWorld(self._context).multiply(X_GF)
-        J = self.plant.CalcJacobianSpatialVelocity(
-            self._context,
-            JacobianWrtVariable.kV,
-            self._gripper,
-            X_GF.translation(),
-            self._world,
-            self._world,
-        )  # a fresh array: its arm columns can be a view
-        state = FrameState(
-            X_WF.rotation().matrix(), X_WF.translation(), J[:, self._v_at], self._memo_q
-        )
+        R_WF, p_WF, J_WF = chain_kernel.frame_kinematics(self._memo_q, *self._chain, X)
+        state = FrameState(R_WF, p_WF, J_WF, self._memo_q)
         self._memo[grasp] = state
         return state
+
+    def _read_chain(self, joints) -> tuple[np.ndarray, np.ndarray]:
+        """The arm as `chain_kernel.frame_kinematics` takes it, (fixed transforms, axes),
+        read from the plant at its default context (the other joints stay there); checked
+        against the plant's own pose and Jacobian at random angles."""
+        plant, ctx = self.plant, self._context
+        fixed, axes, previous = [], [], self._world
+        for joint in joints:
+            if joint.num_velocities() != 1 or not hasattr(joint, "revolute_axis"):
+                raise ModelError(f"arm joint {joint.name()!r} is not a revolute joint")
+            X = plant.CalcRelativeTransform(ctx, previous, joint.frame_on_parent())
+            fixed.append(X.GetAsMatrix4())
+            axes.append(joint.revolute_axis())
+            previous = joint.frame_on_child()
+        fixed.append(plant.CalcRelativeTransform(ctx, previous, self._gripper).GetAsMatrix4())
+        chain = (np.array(fixed), np.array(axes, dtype=float))
+        X_GF = RigidTransform([0.05, -0.02, 0.1])  # a point off the gripper, as a held site
+        rng = np.random.default_rng(1)
+        for q in rng.uniform(self.q_lo, self.q_hi, (5, self.num_joints)):
+            self._set(q)
+            X_WF = self._gripper.CalcPoseInWorld(ctx).multiply(X_GF)
+            J = plant.CalcJacobianSpatialVelocity(
+                ctx, JacobianWrtVariable.kV, self._gripper, X_GF.translation(),
+                self._world, self._world,
+            )[:, self._v_at]  # fmt: skip
+            R_WF, p_WF, J_WF = chain_kernel.frame_kinematics(q, *chain, X_GF.GetAsMatrix4())
+            error = max(
+                np.abs(R_WF - X_WF.rotation().matrix()).max(),
+                np.abs(p_WF - X_WF.translation()).max(),
+                np.abs(J_WF - J).max(),
+            )
+            if not error <= CHAIN_TOLERANCE:  # the joints are not one serial chain
+                raise ModelError(
+                    f"the {self.side} arm's joints do not form a serial chain to the gripper "
+                    f"(the chain differs from the plant by {error:.2g})"
+                )
+        return chain
 
     def solve_ik(self, X_WG: RigidTransform, q_seed: np.ndarray, tol=(1e-3, 0.01), tries=6):
         """Arm angles [rad] that put the gripper frame at X_WG, near q_seed; None if none.
