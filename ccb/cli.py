@@ -12,6 +12,7 @@ from pathlib import Path
 
 from ccb.errors import CcbError
 from ccb.io import atomic_write_json
+from ccb.malloc import reexec_tuned
 
 EXIT_BAD_INPUT = 2
 
@@ -338,5 +339,11 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
 
 
-if __name__ == "__main__":
+def run() -> None:
+    """The ``ccb`` command: `main`, in a process with malloc tuned for Drake (`ccb.malloc`)."""
+    reexec_tuned()
     sys.exit(main())
+
+
+if __name__ == "__main__":
+    run()

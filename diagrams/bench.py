@@ -391,6 +391,7 @@ def run_bench(quick: bool = True, scale: Scale | None = None, seed: int = 0) -> 
             "cpu_count": cores,
             "python": platform.python_version(),
             "drake": metadata.version("drake"),
+            "glibc_tunables": os.environ.get("GLIBC_TUNABLES"),  # malloc (ccb.malloc)
         },
         "quick": quick,
         "scale": {k: v for k, v in scale.__dict__.items()},

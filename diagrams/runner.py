@@ -48,6 +48,7 @@ import numpy as np
 from pydrake.math import RigidTransform
 from tqdm import tqdm
 
+from ccb import malloc
 from ccb.basis import CausalControlBasis, default_basis
 from ccb.composition import Composition
 from ccb.errors import CcbError, EstimatesError, ExecutionError
@@ -244,7 +245,9 @@ def _execute(config, basis_yaml, method, seed, todo, start, workers, client, sch
 
 
 def _pool_context():
-    """The forkserver start method, the fork server preloading this module (and Drake)."""
+    """The forkserver start method, the fork server preloading this module (and Drake),
+    its processes with malloc tuned for Drake (`ccb.malloc`)."""
+    malloc.tune_children()
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return multiprocessing.get_context("spawn")
     context = multiprocessing.get_context("forkserver")

@@ -325,15 +325,18 @@ class WalkoutDiagram(Diagram):
             if CompiledUpdate.supports(chosen):
                 composer = builder.AddSystem(
                     CompiledComposition(
-                        composition, kin, controllers, config.settings, config.time_step
+                        composition, kin, controllers, config.settings, config.time_step,
+                        end_after=config.steps,
                     )
-                )
+                )  # fmt: skip
                 for name in composition.priority:
                     builder.ExportInput(composer.GetInputPort(f"goal_{name}"), f"goal_{name}")
                 builder.ExportInput(composer.GetInputPort("grasp"), "grasp")
             else:  # a user's controller, in Python: ControllerSystems feed the composition
                 composer = builder.AddSystem(
-                    NullspaceComposition(composition, kin, config.settings, config.time_step)
+                    NullspaceComposition(
+                        composition, kin, config.settings, config.time_step, config.steps
+                    )
                 )
                 self._add_controller_systems(builder, composer, composition, controllers, kin)
             builder.Connect(arm_state, composer.GetInputPort("arm_state"))
@@ -626,20 +629,22 @@ class WalkoutWorker:
         d.plant.SetVelocities(run.plant_context, d.arm, np.zeros(len(q_start)))
         d.set_target_pose(run.plant_context, X_WT)
         d.set_goals(context, goals)
-        composer, sub, steps = d.composer, run.composer_context, self.config.steps
+        composer, steps = d.composer, self.config.steps
         period = composer.period
 
-        def monitor(root):
-            if path is not None and (k := round(root.get_time() / period)) > len(path):
+        def record(root):  # the arm at each update instant
+            if (k := round(root.get_time() / period)) > len(path):
                 if abs(root.get_time() - k * period) < 1e-6 * period:  # the k-th update instant
                     path.append(d.plant.GetPositions(run.plant_context, d.arm))
-            if composer.finished(sub, steps):
-                return EventStatus.ReachedTermination(composer, "walkout done")
             return EventStatus.DidNothing()
 
-        run.simulator.set_monitor(monitor)
+        # The composition ends the run at its last update (`end_after`): no monitor to call.
+        if path is None:
+            run.simulator.clear_monitor()
+        else:
+            run.simulator.set_monitor(record)
         run.simulator.Initialize()
-        run.simulator.AdvanceTo((steps + 0.5) * composer.period)
+        run.simulator.AdvanceTo((steps + 0.5) * period)
         s = composer.status(context)
         return Progress(
             updates=s["updates"], phi=s["phi"], phi_start=s["phi_start"],

@@ -60,9 +60,12 @@ class NullspaceComposition(LeafSystem):
         kinematics: ArmKinematics,
         settings: ComposerSettings | None = None,
         plant_time_step: float = 0.0,
+        end_after: int = 0,
     ):
         """`plant_time_step` [s]: h of the discrete plant that tracks the desired state (0 for
-        a continuous plant), the look-ahead of the module note."""
+        a continuous plant), the look-ahead of the module note. `end_after` > 0 ends a
+        simulation (`EventStatus.ReachedTermination`) at the update that finishes the run:
+        met, bad progress, or `end_after` updates made (a walkout's early stop)."""
         super().__init__()
         settings = settings or ComposerSettings()
         if not 1 <= len(composition) <= 4:
@@ -78,6 +81,7 @@ class NullspaceComposition(LeafSystem):
                 f"the plant time step must be in [0, {period!r}] s, not {plant_time_step!r}"
             )
         self.lookahead = plant_time_step  # [s]
+        self._end_after = int(end_after)
         self._composer = Composer(kinematics.q_lo, kinematics.q_hi, kinematics.v_max, settings)
         n = self._n = kinematics.num_joints
         k = self._k = len(composition)
@@ -143,6 +147,8 @@ class NullspaceComposition(LeafSystem):
         if x is None:
             return EventStatus.DidNothing()
         state.get_mutable_vector().SetFromVector(x)
+        if self._end_after and (x[self._MET] or x[self._BAD] or x[self._U] >= self._end_after):
+            return EventStatus.ReachedTermination(self, "the composition's run is over")
         return EventStatus.Succeeded()
 
     def _calc_next(self, context, value: AbstractValue) -> None:
@@ -252,15 +258,17 @@ class CompiledComposition(NullspaceComposition):
         controllers,
         settings: ComposerSettings | None = None,
         plant_time_step: float = 0.0,
+        end_after: int = 0,
     ):
-        """`controllers`: name -> Controller, for every name of the composition."""
+        """`controllers`: name -> Controller, for every name of the composition; the rest
+        as NullspaceComposition's."""
         self._controllers = [controllers[name] for name in composition.priority]
         if not CompiledUpdate.supports(self._controllers):
             raise ControllerError(
                 f"composition {composition.label} has a controller without a compiled task; "
                 "use ControllerSystems and a NullspaceComposition"
             )
-        super().__init__(composition, kinematics, settings, plant_time_step)
+        super().__init__(composition, kinematics, settings, plant_time_step, end_after)
         self._compiled = CompiledUpdate(self._composer, self._controllers, kinematics.chain)
 
     def _declare_task_inputs(self, composition: Composition, kinematics: ArmKinematics) -> None:
