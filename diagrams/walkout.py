@@ -59,7 +59,8 @@ commands, bit for bit, at several times the cost).
 
 A `WalkoutWorker` builds its diagrams once and reuses one Simulator and context per
 composition across walkouts: it resets time and state, fixes the goals, calls
-`Initialize()`, and a monitor stops the run early.
+`Initialize()`, and the composition ends the run at the update that finishes it (met, bad
+progress or T updates; `end_after`), without a monitor to call every step.
 """
 
 from __future__ import annotations

@@ -217,12 +217,6 @@ class NullspaceComposition(LeafSystem):
             np.concatenate([[x[self._PHI], x[self._MET], x[self._BAD], x[self._U]], x[-self._k :]])
         )
 
-    def finished(self, context, updates: int) -> bool:
-        """Whether the run in this (sub)context is over: met, bad progress, or `updates`
-        made (what a walkout's monitor stops on; cheaper than evaluating `status`)."""
-        x = context.get_discrete_state_vector().value()
-        return bool(x[self._MET] or x[self._BAD] or x[self._U] >= updates)
-
     def status(self, context) -> dict:
         """The composition's standing in a (sub)context: φ_a, met, bad_progress, updates."""
         x = self.GetMyContextFromRoot(context).get_discrete_state_vector().value()
