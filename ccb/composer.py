@@ -195,8 +195,8 @@ class CompiledUpdate:
 
     @staticmethod
     def supports(controllers) -> bool:
-        """Whether every controller has a compiled task."""
-        return all(getattr(c, "kernel", None) is not None for c in controllers)
+        """Whether every controller's step is its compiled task (`Controller.compiled`)."""
+        return all(getattr(c, "compiled", False) for c in controllers)
 
     def pack(self, goals) -> tuple[np.ndarray, np.ndarray]:
         """Each controller's goal, in order (as its `step` takes it), packed for `update`:

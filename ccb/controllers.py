@@ -78,21 +78,32 @@ class Controller:
         if self.gain > 1:
             raise ControllerError(f"{self.kind} gain must be at most 1, not {self.gain!r}")
 
+    @property
+    def compiled(self) -> bool:
+        """Whether its step is its compiled task: a built-in kind whose `step` no subclass
+        overrides (only then can a composition update run it inside the kernel)."""
+        return self.kernel is not None and type(self).step is Controller.step
+
     def step(self, frame: FrameState, goal) -> TaskStep:
         """One update: the task (J, dx), potentials and met, at `frame` towards `goal`."""
         if self.kernel is None:
             raise NotImplementedError(f"controller {self.kind!r} implements no step")
         q = np.ascontiguousarray(frame.q, dtype=float)
-        goal = self.packed_goal(goal, len(q))
-        m = task_kernel.rows(self.kernel, goal, len(q))
-        J, dx = np.empty((m, len(q))), np.empty(m)
+        R, p, J_WF = (
+            np.ascontiguousarray(a, dtype=float) for a in (frame.R_WF, frame.p_WF, frame.J_WF)
+        )
+        n = len(q)
+        if q.shape != (n,) or R.shape != (3, 3) or p.shape != (3,) or J_WF.shape != (6, n):
+            raise ControllerError(
+                f"a frame state needs R (3, 3), p (3,), J (6, n) and q (n,), got {R.shape}, "
+                f"{p.shape}, {J_WF.shape} and {q.shape}"
+            )
+        goal = self.packed_goal(goal, n)
+        m = task_kernel.rows(self.kernel, goal, n)
+        J, dx = np.empty((m, n)), np.empty(m)
         phi, normalized, met = task_kernel.task(
-            self.kernel,
-            np.ascontiguousarray(frame.R_WF, dtype=float),
-            np.ascontiguousarray(frame.p_WF, dtype=float),
-            np.ascontiguousarray(frame.J_WF, dtype=float),
-            q, goal, self.kernel_params(), J, dx,
-        )  # fmt: skip
+            self.kernel, R, p, J_WF, q, goal, self.kernel_params(), J, dx
+        )
         return TaskStep(J, dx, phi, normalized, met)
 
     def kernel_params(self) -> np.ndarray:

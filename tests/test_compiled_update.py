@@ -13,7 +13,13 @@ from pydrake.math import RigidTransform, RollPitchYaw
 
 from ccb.composer import CompiledUpdate, Composer, Progress
 from ccb.composition import Composition
-from ccb.controllers import Controller, FrameGoal, make_controller
+from ccb.controllers import (
+    Controller,
+    FrameGoal,
+    FrameState,
+    PositionController,
+    make_controller,
+)
 from ccb.diagrams.walkout import WalkoutConfig, WalkoutWorker
 from ccb.errors import ControllerError
 from ccb.systems.composition import CompiledComposition
@@ -151,3 +157,25 @@ def test_walkouts_compiled_and_in_python_are_identical(action, fidelity):
         a, b = compiled.run(label, index), python.run(label, index)
         assert a.error is None and b.error is None
         assert (a.outcome, a.updates, a.phi_end) == (b.outcome, b.updates, b.phi_end)
+
+
+def test_a_subclass_that_overrides_step_runs_in_python():
+    @dataclasses.dataclass(frozen=True)
+    class Nudged(PositionController):  # a user's variant of a built-in kind
+        def step(self, frame, goal):
+            step = super().step(frame, goal)
+            return dataclasses.replace(step, dx=0.5 * step.dx)
+
+    assert PositionController().compiled and not Nudged().compiled
+    assert not CompiledUpdate.supports([make_controller("rot"), Nudged()])
+
+
+def test_a_malformed_frame_state_or_goal_is_a_clear_error():
+    frame = KIN.frame_state(np.zeros(7), X_GF)
+    short = FrameState(frame.R_WF, frame.p_WF, frame.J_WF[:, :5], frame.q)
+    with pytest.raises(ControllerError, match="frame state needs"):
+        PositionController().step(short, FrameGoal(np.eye(4)))
+    with pytest.raises(ControllerError, match="7 joint angle"):
+        make_controller("joint").step(frame, np.zeros(6))
+    with pytest.raises(ControllerError, match="4x4"):
+        PositionController().step(frame, FrameGoal(np.eye(3)))
