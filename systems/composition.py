@@ -280,11 +280,11 @@ class CompiledComposition(NullspaceComposition):
         inputs = {self.input_port_ticket(p.get_index()) for p in (*self._goals, self._grasp)}
         self._packed = self.DeclareCacheEntry(
             "packed goals and grasp",
-            ValueProducer(lambda: AbstractValue.Make(None), self._calc_tasks),
+            ValueProducer(lambda: AbstractValue.Make(None), self._calc_packed),
             prerequisites_of_calc=inputs,
         )
 
-    def _calc_tasks(self, context, value: AbstractValue) -> None:
+    def _calc_packed(self, context, value: AbstractValue) -> None:
         goals = [port.Eval(context) for port in self._goals]
         value.set_value((self._compiled.pack(goals), self._grasp.Eval(context).GetAsMatrix4()))
 

@@ -130,8 +130,9 @@ class ArmKinematics:
     def _read_chain(self, joints) -> tuple[np.ndarray, np.ndarray]:
         """The arm as `chain_kernel.frame_kinematics` takes it, (fixed transforms, axes),
         read from the plant at its default context (the other joints stay there); checked
-        against the plant's own pose and Jacobian at random angles."""
-        plant, ctx = self.plant, self._context
+        against the plant's own pose and Jacobian at random angles, on a context of its own
+        (this one stays at the defaults, where the shoulder is taken)."""
+        plant, ctx = self.plant, self.plant.CreateDefaultContext()
         fixed, axes, previous = [], [], self._world
         for joint in joints:
             if joint.num_velocities() != 1 or not hasattr(joint, "revolute_axis"):
@@ -143,9 +144,10 @@ class ArmKinematics:
         fixed.append(plant.CalcRelativeTransform(ctx, previous, self._gripper).GetAsMatrix4())
         chain = (np.array(fixed), np.array(axes, dtype=float))
         X_GF = RigidTransform([0.05, -0.02, 0.1])  # a point off the gripper, as a held site
-        rng = np.random.default_rng(1)
+        rng, q_all = np.random.default_rng(1), plant.GetPositions(ctx)
         for q in rng.uniform(self.q_lo, self.q_hi, (5, self.num_joints)):
-            self._set(q)
+            q_all[self._q_at] = q
+            plant.SetPositions(ctx, q_all)
             X_WF = self._gripper.CalcPoseInWorld(ctx).multiply(X_GF)
             J = plant.CalcJacobianSpatialVelocity(
                 ctx, JacobianWrtVariable.kV, self._gripper, X_GF.translation(),

@@ -67,3 +67,12 @@ def test_a_non_finite_q_gives_an_all_nan_frame():
     frame = kin.frame_state(np.array([0.0, math.nan, 0, 0, 0, 0, 0]), RigidTransform())
     assert np.isnan(frame.R_WF).all() and np.isnan(frame.p_WF).all()
     assert np.isnan(frame.J_WF).all()
+
+
+def test_the_shoulder_is_taken_at_the_default_configuration():
+    """Reading the chain leaves the plant's context at its defaults, where the reach check's
+    shoulder point is taken."""
+    kin = ArmKinematics("right")
+    shoulder = kin.plant.GetJointByName("right_s1").frame_on_parent()
+    at_default = shoulder.CalcPoseInWorld(kin.plant.CreateDefaultContext()).translation()
+    assert np.array_equal(kin.p_WShoulder, at_default)

@@ -151,8 +151,11 @@ def test_walkouts_compiled_and_in_python_are_identical(action, fidelity):
         config, controllers={n: _python(c) for n, c in compiled.controllers.items()}
     )
     label = compiled.basis.action_space(action)[0].label
-    assert isinstance(compiled._simulation(Composition.parse(label)).diagram.composer,
-                      CompiledComposition) or fidelity == "kinematic"  # fmt: skip
+    assert CompiledUpdate.supports(compiled.controllers.values())
+    assert not CompiledUpdate.supports(python.controllers.values())
+    if fidelity == "dynamic":
+        composer = compiled._simulation(Composition.parse(label)).diagram.composer
+        assert isinstance(composer, CompiledComposition)
     for index in range(2):
         a, b = compiled.run(label, index), python.run(label, index)
         assert a.error is None and b.error is None
