@@ -45,6 +45,7 @@ import yaml
 
 from ccb.composition import MAX_CONTROLLERS, Composition, all_compositions, permutations_of
 from ccb.errors import BasisError
+from ccb.io import load_yaml
 
 STEP_KINDS = ("gripper_open", "gripper_close", "move", "controller", "compose", "connect", "action")
 """Step kinds. ``move`` names a pose target (``pre_grasp``, ``grasp``, ``post_grasp``,
@@ -419,14 +420,7 @@ class CausalControlBasis:
         Quote predicates inside flow lists (``["holding(?obj)"]``): there ``?`` is YAML syntax.
         """
         text, origin = _read_source(source)
-        try:
-            data = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - a SafeLoader subclass
-        except yaml.MarkedYAMLError as e:
-            mark = e.problem_mark or e.context_mark
-            where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-            raise BasisError(f"{origin} is not valid YAML{where}: {e.problem}.") from None
-        except yaml.YAMLError as e:
-            raise BasisError(f"{origin} is not valid YAML: {e}.") from None
+        data = load_yaml(text, BasisError, origin)
         return _from_data(data, origin)
 
 
@@ -506,27 +500,6 @@ def _check_causal_cycles(graphs: Sequence[CausalGraph]) -> None:
 
 
 # ---- YAML -------------------------------------------------------------------------------
-
-
-class _StrictLoader(yaml.SafeLoader):
-    """A SafeLoader that rejects duplicate mapping keys (PyYAML keeps the last silently)."""
-
-
-def _construct_mapping(loader: _StrictLoader, node: yaml.MappingNode) -> dict[Any, Any]:
-    loader.flatten_mapping(node)
-    seen = set()
-    for key_node, _ in node.value:
-        key = loader.construct_object(key_node, deep=True)
-        line = key_node.start_mark.line + 1
-        if isinstance(key, Iterable) and not isinstance(key, str):
-            raise BasisError(f"basis YAML has a key that is not text at line {line}.")
-        if key in seen:
-            raise BasisError(f"basis YAML has duplicate key '{key}' at line {line}.")
-        seen.add(key)
-    return loader.construct_mapping(node, deep=True)
-
-
-_StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
 
 
 def _read_source(source: str | os.PathLike[str]) -> tuple[str, str]:

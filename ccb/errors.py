@@ -1,8 +1,27 @@
-"""Typed errors raised by ccb. The CLI turns each into one sentence and a non-zero exit."""
+"""Typed errors raised by ccb. The CLI turns each into one sentence and a non-zero exit.
+
+A message is bounded at construction (`MAX_MESSAGE` characters, one line), wherever it is
+raised: an error that quotes a user's value (an expanded YAML value, a huge path) stays one
+short sentence, keeping its head and its tail (where the advice is).
+"""
+
+MAX_MESSAGE = 300  # [characters]
+
+
+def short(text: object, limit: int = MAX_MESSAGE) -> str:
+    """`text` as one line of at most `limit` characters: its head and tail around an ellipsis."""
+    line = " ".join(str(text).split())
+    if len(line) <= limit:
+        return line
+    tail = limit // 4
+    return f"{line[: limit - tail - 3]} … {line[-tail:]}"
 
 
 class CcbError(Exception):
     """Base class of every error ccb raises on bad input or a failed run."""
+
+    def __init__(self, message: object = "", *args: object) -> None:
+        super().__init__(short(message), *args)
 
 
 class ScenarioError(CcbError):

@@ -1,4 +1,5 @@
-"""Files written atomically, so that a half-written file never replaces a good one."""
+"""Files written atomically, so that a half-written file never replaces a good one, and
+YAML read safely (`load_yaml`), so that no input file can expand without bound."""
 
 from __future__ import annotations
 
@@ -7,6 +8,8 @@ import json
 import os
 import tempfile
 from pathlib import Path
+
+import yaml
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:
@@ -69,3 +72,69 @@ def read_records(path: str | Path, error: type[Exception], what: str, header=Non
     if records[0].get(key) != value:
         raise error(f"{path} is not a ccb {what} (no header line)")
     return records[0], records[1:]
+
+
+# ---- YAML -------------------------------------------------------------------------------
+
+MAX_YAML_BYTES = 1 << 20  # [bytes] a scenario, basis, furniture or goal scene is a few KB
+
+
+class _SafeLoader(yaml.SafeLoader):
+    """A SafeLoader that refuses aliases (``*name``, so also ``<<: *name``: a 500-byte
+    "billion laughs" file expands to gigabytes) and duplicate mapping keys (PyYAML keeps the
+    last one silently)."""
+
+    def compose_node(self, parent, index):
+        if self.check_event(yaml.AliasEvent):
+            raise yaml.composer.ComposerError(
+                None, None, "aliases (*name) are not allowed", self.peek_event().start_mark
+            )
+        return super().compose_node(parent, index)
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            try:
+                repeated = key in seen
+            except TypeError:  # a list or mapping as a key
+                raise yaml.constructor.ConstructorError(
+                    None, None, "a key is not text", key_node.start_mark
+                ) from None
+            if repeated:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"duplicate key '{key}'", key_node.start_mark
+                )
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+def load_yaml(source: str | Path, error: type[Exception], what: str):
+    """The data of YAML text, or of the file at `source` when it is a `Path`.
+
+    Refused, as `error` with one sentence naming `what`: a file that cannot be read or is
+    over `MAX_YAML_BYTES`, invalid YAML (with its line and column), aliases, duplicate keys,
+    and nesting too deep for the parser.
+    """
+    if isinstance(source, Path):
+        try:
+            if source.stat().st_size > MAX_YAML_BYTES:
+                raise error(f"{what} is larger than {MAX_YAML_BYTES >> 20} MiB.")
+            text = source.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as e:
+            why = e.strerror if isinstance(e, OSError) and e.strerror else type(e).__name__
+            raise error(f"cannot read {what}: {why}.") from None
+    else:
+        text = source
+        if len(text) > MAX_YAML_BYTES:
+            raise error(f"{what} is larger than {MAX_YAML_BYTES >> 20} MiB.")
+    try:
+        return yaml.load(text, Loader=_SafeLoader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.MarkedYAMLError as e:
+        mark = e.problem_mark or e.context_mark
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise error(f"{what} is not valid YAML{where}: {e.problem}.") from None
+    except yaml.YAMLError as e:
+        raise error(f"{what} is not valid YAML: {e}.") from None
+    except RecursionError:
+        raise error(f"{what} is nested too deeply.") from None

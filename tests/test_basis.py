@@ -364,7 +364,7 @@ def test_yaml_syntax_error_names_the_line():
 
 def test_yaml_duplicate_key_names_the_line():
     text = GOOD.replace("  rot: {kind: rot", "  pos: {kind: rot")
-    fails(r"basis YAML has duplicate key 'pos' at line 3", from_yaml, text)
+    fails(r"basis YAML is not valid YAML at line 3, column 3: duplicate key 'pos'", from_yaml, text)
 
 
 def test_yaml_wrong_type_names_the_place():
