@@ -6,6 +6,7 @@ Bad input ends in one sentence on stderr and exit status 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from pathlib import Path
@@ -15,6 +16,23 @@ from ccb.io import atomic_write_json
 from ccb.malloc import reexec_tuned
 
 EXIT_BAD_INPUT = 2
+STOP_SIGNALS = ("SIGTERM", "SIGHUP")  # handled as SIGINT is: stop the work, keep the results
+
+
+class Stopped(BaseException):
+    """A stop signal arrived. A BaseException, like KeyboardInterrupt, so no `except
+    Exception` swallows it on its way out, and every `finally` (stopping workers, closing
+    checkpoints) runs."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def _stop(signum, _frame) -> None:
+    for name in STOP_SIGNALS:  # once: a second signal must not interrupt the cleanup
+        signal.signal(getattr(signal, name), signal.SIG_IGN)
+    raise Stopped(signum)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -312,7 +330,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run one verb; returns the process exit status."""
+    """Run one verb; returns the process exit status (128 + N after signal N)."""
     try:
         args = build_parser().parse_args(argv)
         started = time.perf_counter()
@@ -329,7 +347,10 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("ccb: interrupted", file=sys.stderr)
-        return 130
+        return 128 + signal.SIGINT
+    except Stopped as e:
+        print(f"ccb: stopped by {e}", file=sys.stderr)
+        return 128 + e.signum
     except BrokenPipeError:  # `ccb plan table | head`: the reader left; nothing to report
         sys.stderr.close()
         return 0
@@ -342,6 +363,8 @@ def main(argv: list[str] | None = None) -> int:
 def run() -> None:
     """The ``ccb`` command: `main`, in a process with malloc tuned for Drake (`ccb.malloc`)."""
     reexec_tuned()
+    for name in STOP_SIGNALS:
+        signal.signal(getattr(signal, name), _stop)
     sys.exit(main())
 
 
