@@ -6,13 +6,15 @@ Bad input ends in one sentence on stderr and exit status 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 import time
 from pathlib import Path
 
 from ccb.errors import CcbError
-from ccb.io import atomic_write_json
+from ccb.estimators import MAX_SEED, MAX_STEPS, MAX_WALKOUTS, MAX_WORKERS, checkpoint_path
+from ccb.io import atomic_write_json, check_outputs, lock_path
 from ccb.malloc import reexec_tuned
 
 EXIT_BAD_INPUT = 2
@@ -42,25 +44,61 @@ class _Parser(argparse.ArgumentParser):
         raise CcbError(f"{message} (see `{self.prog} --help`)")
 
 
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {value}")
-    return value
+def _integer(low: int, high: int, what: str | None = None):
+    """An argparse type: an integer in [low, high] (`what` names that range in messages)."""
+    what = what or f"an integer in [{low}, {high}]"
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {value}")
+        return value
+
+    return parse
+
+
+def _number(low: float, high: float):
+    """An argparse type: a real number in [low, high] (so never NaN)."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(
+                f"expected a number in [{low:g}, {high:g}], got {text}"
+            )
+        return value
+
+    return parse
+
+
+def _path(text: str) -> Path:
+    """An argparse type: a path, never empty (`Path("")` would be the current directory)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("expected a path, got an empty string")
+    return Path(text)
+
+
+_seed = _integer(0, MAX_SEED, "a non-negative integer below 2**63")
+_walkouts = _integer(1, MAX_WALKOUTS)
+_steps = _integer(1, MAX_STEPS)
+_workers = _integer(1, MAX_WORKERS)
 
 
 def _add_station(sub) -> None:
     p = sub.add_parser("station", help="build a station, hold still for 2 s, record it")
     # No defaults here: a flag overrides the --scenario file, whose defaults are the Scenario's.
     p.add_argument("--furniture", help="swivel_chair (default) or table")
-    p.add_argument("--seed", type=_non_negative_int, help="default 0")
-    p.add_argument("--scenario", type=Path, help="scenario YAML (flags override it)")
-    p.add_argument("--duration", type=float, default=2.0, help="[s] simulated")
-    p.add_argument("--record", type=Path, help="write a Meshcat HTML recording here")
-    p.add_argument("--json", type=Path, help="write the station's bodies, frames and poses here")
+    p.add_argument("--seed", type=_seed, help="default 0")
+    p.add_argument("--scenario", type=_path, help="scenario YAML (flags override it)")
+    p.add_argument("--duration", type=_number(1e-3, 3600.0), default=2.0, help="[s] simulated")
+    p.add_argument("--record", type=_path, help="write a Meshcat HTML recording here")
+    p.add_argument("--json", type=_path, help="write the station's bodies, frames and poses here")
     p.set_defaults(run=_run_station)
 
 
@@ -80,24 +118,17 @@ def _run_station(args) -> dict:
     return report
 
 
-def _positive_int(text: str) -> int:
-    value = _non_negative_int(text)
-    if value == 0:
-        raise argparse.ArgumentTypeError("expected a positive integer, got 0")
-    return value
-
-
 def _add_compose(sub) -> None:
     p = sub.add_parser("compose", help="run one composition of controllers in the station")
     p.add_argument("--furniture", help="swivel_chair (default) or table")
     p.add_argument("--action", default="insert", help="a connect action: insert or screw")
     p.add_argument("--composition", required=True, help='e.g. "pos ◁ rot" (or "pos <| rot")')
     p.add_argument("--part", help="the held part (default: column for insert, leg0 for screw)")
-    p.add_argument("--seed", type=_non_negative_int, help="default 0")
-    p.add_argument("--steps", type=_positive_int, default=300, help="controller updates, at most")
-    p.add_argument("--scenario", type=Path, help="scenario YAML (flags override it)")
-    p.add_argument("--record", type=Path, help="write a Meshcat HTML recording here")
-    p.add_argument("--json", type=Path, help="write the run's potentials and outcome here")
+    p.add_argument("--seed", type=_seed, help="default 0")
+    p.add_argument("--steps", type=_steps, default=300, help="controller updates, at most")
+    p.add_argument("--scenario", type=_path, help="scenario YAML (flags override it)")
+    p.add_argument("--record", type=_path, help="write a Meshcat HTML recording here")
+    p.add_argument("--json", type=_path, help="write the run's potentials and outcome here")
     p.set_defaults(run=_run_compose)
 
 
@@ -128,9 +159,9 @@ def _add_estimate(sub) -> None:
 
     p = sub.add_parser("estimate", help="estimate P̂(s'|s,a) of every composition of an action")
     p.add_argument("action", help="a connect action of the basis: insert or screw")
-    p.add_argument("--walkouts", type=_positive_int, default=500, help="per composition (500)")
-    p.add_argument("--seed", type=_non_negative_int, default=0)
-    p.add_argument("--workers", type=_positive_int, help="local processes (default: all cores)")
+    p.add_argument("--walkouts", type=_walkouts, default=500, help="per composition (500)")
+    p.add_argument("--seed", type=_seed, default=0)
+    p.add_argument("--workers", type=_workers, help="local processes (default: all cores)")
     p.add_argument("--scheduler", metavar="ADDR", help="a Dask scheduler, tcp://HOST:PORT")
     p.add_argument("--method", choices=METHODS, default="walkout")
     p.add_argument("--fidelity", default="dynamic", help="dynamic (default) or kinematic")
@@ -138,15 +169,20 @@ def _add_estimate(sub) -> None:
         "--starts", default="uniform", help="uniform (the paper's, default) or ready (execution's)"
     )
     p.add_argument(
-        "--ready-noise", type=float, default=0.02, help="[rad] per joint, for ready starts (0.02)"
+        "--ready-noise",
+        type=_number(0.0, math.pi),
+        default=0.02,
+        help="[rad] per joint, for ready starts (0.02)",
     )
-    p.add_argument("--steps", type=_positive_int, default=300, help="T: updates per walkout (300)")
+    p.add_argument("--steps", type=_steps, default=300, help="T: updates per walkout (300)")
     p.add_argument(
-        "--time-step", type=float, help="[s] the dynamic walkout plant step (default 0.05)"
+        "--time-step",
+        type=_number(1e-6, 1.0),
+        help="[s] the dynamic walkout plant step (default 0.05)",
     )
     p.add_argument("--furniture", help="default: swivel_chair for insert, table for screw")
-    p.add_argument("--out", type=Path, help="write the table here; its checkpoint goes beside it")
-    p.add_argument("--json", type=Path, help="write the summary here")
+    p.add_argument("--out", type=_path, help="write the table here; its checkpoint goes beside it")
+    p.add_argument("--json", type=_path, help="write the summary here")
     p.add_argument("--resume", action="store_true", help="continue the checkpoint of --out")
     p.add_argument("--quiet", action="store_true", default=argparse.SUPPRESS, help="no bar")
     p.set_defaults(run=_run_estimate)
@@ -158,7 +194,7 @@ def _run_estimate(args) -> dict:
 
     if args.resume and args.out is None:
         raise CcbError("--resume needs --out: the checkpoint lives beside the table")
-    checkpoint = args.out.with_name(args.out.name + ".ckpt.jsonl") if args.out else None
+    checkpoint = checkpoint_path(args.out) if args.out else None
     started = time.perf_counter()
     table = estimate(
         None, args.action, method=args.method, fidelity=args.fidelity, n=args.walkouts,
@@ -181,9 +217,9 @@ def _add_plan(sub) -> None:
     p = sub.add_parser("plan", help="plan the symbolic assembly of a furniture with pyperplan")
     p.add_argument("furniture", help="swivel_chair or table")
     p.add_argument(
-        "--goal-scene", type=Path, help="infer the goal from this assembled scene (YAML)"
+        "--goal-scene", type=_path, help="infer the goal from this assembled scene (YAML)"
     )
-    p.add_argument("--json", type=Path, help="write the plan here")
+    p.add_argument("--json", type=_path, help="write the plan here")
     p.set_defaults(run=_run_plan)
 
 
@@ -214,24 +250,24 @@ def _run_plan(args) -> dict:
 
 
 def _add_assemble(sub) -> None:
-    from ccb.diagrams.trials import METHODS, RETRIES
+    from ccb.diagrams.trials import MAX_TRIALS, METHODS, RETRIES
 
     p = sub.add_parser("assemble", help="plan, select and execute assembly trials (Tables III-IV)")
     p.add_argument("furniture", help="swivel_chair or table")
-    p.add_argument("--trials", type=_positive_int, default=1, help="trials (1)")
-    p.add_argument("--seed", type=_non_negative_int, default=0, help="trial k uses seed + k")
+    p.add_argument("--trials", type=_integer(1, MAX_TRIALS), default=1, help="trials (1)")
+    p.add_argument("--seed", type=_seed, default=0, help="trial k uses seed + k")
     p.add_argument(
-        "--estimates", type=Path, nargs="+", action="extend", default=[], metavar="FILE",
+        "--estimates", type=_path, nargs="+", action="extend", default=[], metavar="FILE",
         help="estimate tables (default: the shipped ones, from 500 dynamic walkouts)",
     )  # fmt: skip
     p.add_argument("--method", choices=METHODS, default="estimates", help="composition selection")
     p.add_argument("--retry", choices=RETRIES, default="same", help="after a failed connect")
     p.add_argument(
-        "--bump", type=float, default=0.0, metavar="RAD",
+        "--bump", type=_number(0.0, math.pi), default=0.0, metavar="RAD",
         help="turn every arm joint by U[-RAD, RAD] as each connect starts (calibration runs)",
     )  # fmt: skip
-    p.add_argument("--record", type=Path, help="record the first trial to this Meshcat HTML")
-    p.add_argument("--json", type=Path, help="write the trials and summary here")
+    p.add_argument("--record", type=_path, help="record the first trial to this Meshcat HTML")
+    p.add_argument("--json", type=_path, help="write the trials and summary here")
     p.add_argument("--resume", action="store_true", help="keep the trials the results hold")
     p.add_argument("--quiet", action="store_true", default=argparse.SUPPRESS, help="no bar")
     p.set_defaults(run=_run_assemble)
@@ -242,10 +278,7 @@ def _run_assemble(args) -> dict:
 
     from ccb.diagrams.trials import run_trials
 
-    if args.json is not None:
-        results = args.json.with_name(args.json.name + ".trials.jsonl")
-    else:
-        results = Path("assemble.trials.jsonl")
+    results = _trials_path(args)
 
     def line(t: dict) -> None:
         connects = "; ".join(
@@ -303,7 +336,7 @@ def _run_assemble(args) -> dict:
 def _add_bench(sub) -> None:
     p = sub.add_parser("bench", help="measure walkout, update, planning and assembly speed")
     p.add_argument("--quick", action="store_true", help="a few repeats, within ~3 minutes")
-    p.add_argument("--json", type=Path, help="write every figure here")
+    p.add_argument("--json", type=_path, help="write every figure here")
     p.set_defaults(run=_run_bench)
 
 
@@ -313,6 +346,31 @@ def _run_bench(args) -> dict:
     report = run_bench(quick=args.quick)
     print("\n".join(summary(report)))
     return report
+
+
+def _trials_path(args) -> Path:
+    """Where `assemble` keeps its trials as they end (for --resume): beside --json."""
+    if args.json is None:
+        return Path("assemble.trials.jsonl")
+    return args.json.with_name(args.json.name + ".trials.jsonl")
+
+
+def _outputs(args) -> dict[str, Path | None]:
+    """Every file the verb will write, by the flag that names it, so that all are checked
+    (`ccb.io.check_outputs`) before any work starts."""
+    outputs: dict[str, Path | None] = {}
+    if getattr(args, "out", None) is not None:
+        checkpoint = checkpoint_path(args.out)
+        outputs |= {"--out": args.out, "the checkpoint": checkpoint}
+        outputs["the checkpoint's lock"] = lock_path(checkpoint)
+    if args.verb == "assemble":
+        trials = _trials_path(args)
+        outputs |= {"the trials file": trials, "the trials file's lock": lock_path(trials)}
+    return {
+        **outputs,
+        "--json": getattr(args, "json", None),
+        "--record": getattr(args, "record", None),
+    }
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -331,8 +389,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run one verb; returns the process exit status (128 + N after signal N)."""
+    for stream in (sys.stdout, sys.stderr):  # "◁" and "P̂" on an ASCII-only terminal
+        if hasattr(stream, "reconfigure"):
+            stream.reconfigure(errors="backslashreplace")
     try:
         args = build_parser().parse_args(argv)
+        check_outputs(_outputs(args), CcbError)
         started = time.perf_counter()
         report = args.run(args)
         if getattr(args, "json", None) and report is not None:

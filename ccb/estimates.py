@@ -10,8 +10,8 @@ Version rule: a file is read only by a ccb of the same major.minor version as th
 wrote it. While ccb is 0.x a minor release may change the file format, so a 0.1 file is not
 read by 0.2; patch releases never change it.
 
-Walkouts are checkpointed one JSON line each (:func:`append_jsonl`), so a killed run resumes
-with :func:`read_jsonl`, which drops the unterminated last line a kill leaves behind.
+Walkouts are checkpointed one JSON line each (``ccb.estimators.open_checkpoint``), so a
+killed run resumes from the walkouts it finished.
 """
 
 from __future__ import annotations
@@ -31,13 +31,16 @@ from typing import TYPE_CHECKING, Any
 from ccb import __version__
 from ccb.composition import Composition
 from ccb.errors import CcbError, EstimatesError
-from ccb.io import atomic_write_text, read_records
+from ccb.io import atomic_write_text
 from ccb.stats import Outcome, eq1_score, mean_interval, wilson_interval
 
 if TYPE_CHECKING:
     from ccb.basis import CausalControlBasis
 
 _EPS = 1e-9  # slack for float round-off in consistency checks
+METHODS = ("walkout", "pointwise", "online")  # how a table's walkouts were made
+FIDELITIES = ("dynamic", "kinematic")
+ROBOT = "baxter/right"  # the robot and arm the walkouts ran on; tables before it were all this
 _PHI = ("phi_start", "phi_end")
 
 
@@ -233,6 +236,7 @@ _TABLE_KEYS = (
     "estimates",
     "starts",
     "time_step",
+    "robot",
 )
 
 
@@ -253,13 +257,20 @@ class EstimateTable:
     walkouts_per_composition: int = 0
     starts: str = "uniform"  # the walkouts' start distribution: "uniform" or "ready"
     time_step: float | None = None  # [s] the dynamic walkout plant's step (None: not recorded)
+    robot: str = ROBOT  # "<robot>/<arm>" the walkouts ran on
     _ranked: tuple[Estimate, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "estimates", tuple(self.estimates))
-        for key in ("action", "method", "fidelity", "basis_hash", "version", "starts"):
+        for key in ("action", "method", "fidelity", "basis_hash", "version", "starts", "robot"):
             if not isinstance(getattr(self, key), str) or not getattr(self, key):
                 raise EstimatesError(f"the table's '{key}' must be non-empty text.")
+        for key, known in (("method", METHODS), ("fidelity", FIDELITIES)):
+            if getattr(self, key) not in known:
+                raise EstimatesError(
+                    f"the table's {key} {getattr(self, key)!r} is unknown; ccb makes "
+                    f"{', '.join(known)}."
+                )
         for key in ("steps", "seed", "walkouts_per_composition"):
             _int(getattr(self, key), f"the table's '{key}'")
         if self.steps < 1 or self.walkouts_per_composition < 0:
@@ -343,8 +354,8 @@ class EstimateTable:
     @classmethod
     def from_dict(cls, data: Any) -> EstimateTable:
         """Parse the JSON data of :meth:`to_dict`, strictly (no missing or unknown keys)."""
-        # Older tables lack 'starts' or 'time_step'.
-        _keys(data, "the estimates file", _TABLE_KEYS, optional=("starts", "time_step"))
+        # Older tables lack 'starts', 'time_step' or 'robot'.
+        _keys(data, "the estimates file", _TABLE_KEYS, optional=("starts", "time_step", "robot"))
         if not isinstance(data["estimates"], list):
             raise EstimatesError("'estimates' must be a list.")
         names = [f.name for f in fields(Estimate)]
@@ -363,10 +374,13 @@ class EstimateTable:
         path: str | os.PathLike[str],
         basis: CausalControlBasis | None = None,
         action: str | None = None,
+        robot: str | None = None,
     ) -> EstimateTable:
-        """Read a table, refusing (EstimatesError) a missing, truncated or malformed file,
-        out-of-range or inconsistent values, another ccb major.minor version, and, when
-        given, another ``basis`` (by hash) or ``action``, or missing compositions."""
+        """Read a table, refusing (EstimatesError) a missing, truncated, too deeply nested or
+        malformed file, out-of-range or inconsistent values, an unknown method or fidelity,
+        another ccb major.minor version, and, when given, another ``action`` or ``robot``
+        (``"<robot>/<arm>"``), or another ``basis``: its hash, and compositions that are not
+        exactly the action space the basis gives the table's action."""
         path = Path(path)
         try:
             data = json.loads(path.read_text("utf-8"))
@@ -377,6 +391,8 @@ class EstimateTable:
                 f"estimates file {path} is not valid JSON at line {e.lineno}, column {e.colno} "
                 f"(truncated or corrupt)."
             ) from None
+        except RecursionError:
+            raise EstimatesError(f"estimates file {path} is nested too deeply.") from None
         except (OSError, UnicodeDecodeError) as e:
             raise EstimatesError(f"estimates file {path} cannot be read: {e}.") from None
         if isinstance(data, dict) and isinstance(data.get("version"), str):
@@ -401,11 +417,12 @@ class EstimateTable:
             )
         if action is not None and table.action != action:
             raise EstimatesError(f"estimates file {path} is for '{table.action}', not '{action}'.")
-        if basis is not None and action is not None:
-            have = {e.label for e in table.estimates}
-            missing = {c.label for c in basis.action_space(action)} - have
-            if missing:
-                raise EstimatesError(f"estimates file {path} lacks '{sorted(missing)[0]}'.")
+        if robot is not None and table.robot != robot:
+            raise EstimatesError(
+                f"estimates file {path} was made on robot {table.robot!r}, not {robot!r}."
+            )
+        if basis is not None:
+            _check_space(table, basis, path)
         return table
 
     # ---- reporting ----------------------------------------------------------------------
@@ -448,41 +465,35 @@ def format_table(table: EstimateTable) -> str:
 # ---- checkpoints ------------------------------------------------------------------------
 
 
-def append_jsonl(path: str | os.PathLike[str], result: WalkoutResult) -> None:
-    """Append one walkout as one JSON line, flushed and fsynced. An unterminated tail (from
-    a killed writer) is cut off first, so it can never glue onto this line."""
-    line = (json.dumps(result.to_dict(), ensure_ascii=False, allow_nan=False) + "\n").encode()
-    with open(path, "a+b") as f:
-        size = f.seek(0, os.SEEK_END)
-        if size:
-            f.seek(size - 1)
-            if f.read(1) != b"\n":
-                f.seek(0)
-                f.truncate(f.read().rfind(b"\n") + 1)
-        f.write(line)
-        f.flush()
-        os.fsync(f.fileno())
-
-
-def read_jsonl(path: str | os.PathLike[str]) -> list[WalkoutResult]:
-    """The walkouts checkpointed in ``path`` ([] if it does not exist). A last line without
-    its newline is what a killed writer leaves, and is skipped; a bad line elsewhere is
-    corruption and raises EstimatesError."""
-    return [
-        walkout_from_record(r, path) for r in read_records(path, EstimatesError, "checkpoint")[1]
-    ]
-
-
 def walkout_from_record(record: dict, path) -> WalkoutResult:
-    """One checkpointed walkout from its JSON record; EstimatesError naming the checkpoint
-    ``path`` if the record is corrupt."""
+    """One checkpointed walkout from its JSON record (its run id, if any, dropped);
+    EstimatesError naming the checkpoint ``path`` if the record is corrupt."""
     try:
-        return WalkoutResult.from_dict(record)
+        return WalkoutResult.from_dict({k: v for k, v in record.items() if k != "run"})
     except EstimatesError as e:
         raise EstimatesError(f"checkpoint {path} holds a corrupt walkout: {e}") from None
 
 
 # ---- checks -----------------------------------------------------------------------------
+
+
+def _check_space(table: EstimateTable, basis: CausalControlBasis, path) -> None:
+    """A table holds exactly its action's compositions in `basis`: none missing, none extra."""
+    if table.action not in basis.connect_actions:
+        known = ", ".join(basis.connect_actions) or "none"
+        raise EstimatesError(
+            f"estimates file {path} is for '{table.action}', which is not a connect action of "
+            f"the basis ({known})."
+        )
+    want = {c.label for c in basis.action_space(table.action)}
+    have = {e.label for e in table.estimates}
+    if extra := sorted(have - want):
+        raise EstimatesError(
+            f"estimates file {path} holds '{extra[0]}', which is not a composition of "
+            f"'{table.action}'."
+        )
+    if missing := sorted(want - have):
+        raise EstimatesError(f"estimates file {path} lacks '{missing[0]}' of '{table.action}'.")
 
 
 def _keys(data: Any, what: str, required: Iterable[str], optional: Iterable[str] = ()) -> None:
@@ -548,14 +559,23 @@ def default_estimates_path(action: str, starts: str = "ready") -> Path:
 
 
 def load_estimates(
-    basis: CausalControlBasis, actions: Iterable[str], paths: Iterable[str | os.PathLike] = ()
+    basis: CausalControlBasis,
+    actions: Iterable[str],
+    paths: Iterable[str | os.PathLike] = (),
+    robot: str = ROBOT,
 ) -> dict[str, EstimateTable]:
-    """Estimate tables for `actions`: from `paths` (one table per file, any action), else the
-    shipped defaults. Each is checked against `basis`; a missing one is an EstimatesError."""
+    """Estimate tables for `actions` (names of connect actions): from `paths`, one table per
+    file, which must then cover every action; with no `paths`, the shipped tables. Each is
+    checked against `basis` and `robot` (`EstimateTable.load`); EstimatesError otherwise."""
+    from ccb.basis import CausalControlBasis
+
+    if not isinstance(basis, CausalControlBasis):
+        raise EstimatesError(f"load_estimates needs a CausalControlBasis, not {basis!r}.")
+    actions, paths = _names(actions, "actions", str), _names(paths, "paths", str | os.PathLike)
     tables: dict[str, EstimateTable] = {}
     sources: dict[str, str | os.PathLike] = {}
     for path in paths:
-        table = EstimateTable.load(path, basis=basis)
+        table = EstimateTable.load(path, basis=basis, robot=robot)
         if table.action in tables:  # which one would win is not for us to guess
             raise EstimatesError(
                 f"estimates files {sources[table.action]} and {path} are both for "
@@ -563,12 +583,29 @@ def load_estimates(
             )
         tables[table.action], sources[table.action] = table, path
     for action in actions:
-        if action not in tables:
-            path = default_estimates_path(action)
-            if not path.exists():
-                raise EstimatesError(
-                    f"no estimates for action '{action}': give --estimates FILE "
-                    f"(made by `ccb estimate {action}`)."
-                )
-            tables[action] = EstimateTable.load(path, basis=basis, action=action)
+        if action in tables:
+            continue
+        if paths:  # a mix of the user's tables and ours would be a silent surprise
+            raise EstimatesError(
+                f"the estimates given have no table for '{action}', which the task needs: add "
+                f"one (made by `ccb estimate {action}`), or give none to use the shipped ones."
+            )
+        path = default_estimates_path(action)
+        if not path.exists():
+            raise EstimatesError(
+                f"no estimates for action '{action}': give --estimates FILE "
+                f"(made by `ccb estimate {action}`)."
+            )
+        tables[action] = EstimateTable.load(path, basis=basis, action=action, robot=robot)
     return tables
+
+
+def _names(values: Any, what: str, kind) -> list:
+    """`values` as a list of `kind`; a lone string (whose characters would be iterated) or
+    anything else is an EstimatesError."""
+    if isinstance(values, str | bytes | os.PathLike) or not isinstance(values, Iterable):
+        raise EstimatesError(f"{what} must be a list, not {values!r}.")
+    values = list(values)
+    if not all(isinstance(v, kind) for v in values):
+        raise EstimatesError(f"{what} must be a list of names or paths, not {values!r}.")
+    return values

@@ -24,31 +24,47 @@ from typing import TYPE_CHECKING, Any
 
 from ccb import __version__
 from ccb.errors import EstimatesError
-from ccb.estimates import WalkoutResult, walkout_from_record
-from ccb.io import atomic_write_text, read_records
+from ccb.estimates import METHODS, WalkoutResult, walkout_from_record, walkout_seed
+from ccb.io import RunLog, read_records
 from ccb.stats import Outcome
 
 if TYPE_CHECKING:
     from ccb.basis import CausalControlBasis
     from ccb.composition import Composition
 
-METHODS = ("walkout", "pointwise", "online")
 DEFAULT_FURNITURE = {"insert": "swivel_chair", "screw": "table"}
-CHECKPOINT_FORMAT = "ccb walkout checkpoint 1"
+# Bounds on a request, far above any real run and far below what exhausts memory or time.
+MAX_WALKOUTS = 1_000_000  # per composition (the paper used 500)
+MAX_STEPS = 100_000  # T, updates per walkout (the paper's is 300)
+MAX_WORKERS = 1024  # local processes
+MAX_SEED = 2**63 - 1
+CHECKPOINT_FORMAT = "ccb walkout checkpoint 2"  # 2: each walkout carries its run id
 
 
-def positive_int(value: Any, what: str) -> int:
-    """``value`` if it is an integer >= 1, else EstimatesError naming ``what``."""
+def positive_int(value: Any, what: str, high: int | None = None) -> int:
+    """``value`` if it is an integer in [1, high], else EstimatesError naming ``what``."""
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
         raise EstimatesError(f"{what} must be a positive integer, not {value!r}.")
+    if high is not None and value > high:
+        raise EstimatesError(f"{what} must be at most {high}, not {value}.")
     return value
 
 
-def non_negative_int(value: Any, what: str) -> int:
-    """``value`` if it is an integer >= 0, else EstimatesError naming ``what``."""
+def non_negative_int(value: Any, what: str, high: int | None = MAX_SEED) -> int:
+    """``value`` if it is an integer in [0, high], else EstimatesError naming ``what``."""
     if isinstance(value, bool) or not isinstance(value, int) or value < 0:
         raise EstimatesError(f"{what} must be a non-negative integer, not {value!r}.")
+    if high is not None and value > high:
+        raise EstimatesError(f"{what} must be at most {high}, not {value}.")
     return value
+
+
+def real(value: Any, what: str, low: float, high: float) -> float:
+    """``value`` if it is a real number in [low, high] (not a bool, a string or NaN), else
+    EstimatesError naming ``what``."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or not low <= value <= high:
+        raise EstimatesError(f"{what} must be a number in [{low:g}, {high:g}], not {value!r}.")
+    return float(value)
 
 
 def check_request(
@@ -60,15 +76,27 @@ def check_request(
     steps: int,
     seed: int,
     workers: int | None = None,
+    time_step: float | None = None,
+    ready_noise: float = 0.0,
 ) -> tuple[Composition, ...]:
-    """Check an estimation request before anything is built; returns the action space."""
+    """Check an estimation request before anything is built; returns the action space.
+
+    ``time_step`` [s] is the walkout plant's step (None: the default); ``ready_noise``
+    [rad] is at most π, beyond which a joint's noise only wraps around."""
+    from ccb.basis import CausalControlBasis
+
+    if not isinstance(basis, CausalControlBasis):
+        raise EstimatesError(f"the basis must be a CausalControlBasis or None, not {basis!r}.")
     if method not in METHODS:
         raise EstimatesError(f"unknown method {method!r}; choose {', '.join(METHODS)}.")
-    positive_int(n, "the number of walkouts")
-    positive_int(steps, "steps")
+    positive_int(n, "the number of walkouts", MAX_WALKOUTS)
+    positive_int(steps, "steps", MAX_STEPS)
     if workers is not None:
-        positive_int(workers, "workers")
+        positive_int(workers, "workers", MAX_WORKERS)
     non_negative_int(seed, "the seed")
+    if time_step is not None:
+        real(time_step, "the time step [s]", 0.0, math.inf)
+    real(ready_noise, "the ready noise [rad]", 0.0, math.pi)
     if action not in basis.connect_actions:
         known = ", ".join(basis.connect_actions) or "none"
         raise EstimatesError(f"unknown connect action {action!r}; the basis has {known}.")
@@ -103,10 +131,18 @@ def pointwise_result(
 
 # ---- checkpoints ------------------------------------------------------------------------
 #
-# A checkpoint is JSON lines: a header record first, then one WalkoutResult per line, in the
-# order walkouts finished. The header names the run (format, ccb version, basis hash,
-# method, seed, n, compositions, the walkout configuration and any given start state); a
-# resumed run must match it exactly, since the walkouts of another run would silently mix.
+# A checkpoint is a `ccb.io.RunLog`: a header record first, then one WalkoutResult per line,
+# in the order walkouts finished, each stamped with the run's id. The header names the run
+# (format, ccb version, basis hash, method, seed, n, compositions, the walkout configuration
+# with its fidelity, starts and time step, and any given start state); a resumed run must
+# match it exactly, and each walkout must be one this run draws (its composition, index and
+# walkout seed), since the walkouts of another run would silently mix.
+
+
+def checkpoint_path(out: str | Path) -> Path:
+    """The checkpoint of the table written to `out`: beside it, ``<out>.ckpt.jsonl``."""
+    out = Path(out)
+    return out.with_name(out.name + ".ckpt.jsonl")
 
 
 def checkpoint_header(
@@ -134,49 +170,44 @@ def checkpoint_header(
     return json.loads(json.dumps(header, ensure_ascii=False, allow_nan=False))
 
 
-def write_checkpoint_header(path: str | Path, header: dict[str, Any]) -> Path:
-    """Start a checkpoint: the header line alone, replacing any file at ``path`` atomically."""
-    try:
-        return atomic_write_text(path, json.dumps(header, ensure_ascii=False) + "\n")
-    except OSError as e:
-        raise EstimatesError(f"cannot write checkpoint {path}: {e.strerror or e}.") from e
+def open_checkpoint(
+    path: str | Path, header: dict[str, Any], resume: bool = False
+) -> tuple[RunLog, list[WalkoutResult]]:
+    """The locked checkpoint of the run `header` names, and the walkouts it already holds
+    (with `resume`; else it is started anew). Refused with EstimatesError: a checkpoint
+    another process holds, one of another run (naming the first difference), and any walkout
+    that is not this run's."""
+    log = RunLog(path, header, kind="checkpoint", error=EstimatesError, what="walkout checkpoint")
+    labels, seen = set(header["compositions"]), set()
+
+    def check(record: dict, line: int) -> None:
+        try:
+            r = WalkoutResult.from_dict(record)
+        except EstimatesError as e:
+            raise EstimatesError(f"the walkout checkpoint {path}: line {line}: {e}") from None
+        key = (r.composition_label, r.index)
+        if r.composition_label not in labels or not 0 <= r.index < header["n"]:
+            problem = f"walkout {r.index} of '{r.composition_label}' is not one of this run's"
+        elif r.seed != walkout_seed(header["seed"], *key):
+            problem = f"walkout {r.index} of '{r.composition_label}' has another run's seed"
+        elif key in seen:
+            problem = f"walkout {r.index} of '{r.composition_label}' appears twice"
+        else:
+            seen.add(key)
+            return
+        raise EstimatesError(f"the walkout checkpoint {path}: line {line}: {problem}.")
+
+    records = log.open(resume, check)
+    return log, [walkout_from_record(r, path) for r in records]
 
 
 def read_checkpoint(path: str | Path) -> tuple[dict[str, Any] | None, list[WalkoutResult]]:
-    """The header and walkouts of a checkpoint; (None, []) when it is missing or holds no
-    complete line (see ``ccb.io.read_records``)."""
+    """The header and walkouts of a checkpoint, without their run ids; (None, []) when it is
+    missing or holds no complete line (see ``ccb.io.read_records``)."""
     header, records = read_records(
         path, EstimatesError, "walkout checkpoint", ("checkpoint", CHECKPOINT_FORMAT)
     )
     return header, [walkout_from_record(r, path) for r in records]
-
-
-def resume_checkpoint(path: str | Path, header: dict[str, Any]) -> list[WalkoutResult]:
-    """The walkouts already in the checkpoint at ``path`` for the run that ``header`` names.
-    A checkpoint of another run is refused (EstimatesError, naming the first difference);
-    a missing or empty one is (re)started with ``header``."""
-    found, results = read_checkpoint(path)
-    if found is None:
-        write_checkpoint_header(path, header)
-        return []
-    difference = _first_difference(found, header)
-    if difference is not None:
-        key, theirs, ours = difference
-        raise EstimatesError(
-            f"checkpoint {path} belongs to another run ({key} is {theirs!r} there, {ours!r} "
-            f"here); run without --resume to start over."
-        )
-    return results
-
-
-def _first_difference(a: Any, b: Any, key: str = "") -> tuple[str, Any, Any] | None:
-    if isinstance(a, dict) and isinstance(b, dict):
-        for k in dict.fromkeys([*a, *b]):
-            d = _first_difference(a.get(k), b.get(k), f"{key}.{k}" if key else k)
-            if d is not None:
-                return d
-        return None
-    return None if a == b else (key, a, b)
 
 
 def probe_scheduler(address: str, timeout: float = 5.0) -> None:

@@ -3,9 +3,14 @@ YAML read safely (`load_yaml`), so that no input file can expand without bound."
 
 from __future__ import annotations
 
+import contextlib
 import errno
+import fcntl
+import hashlib
 import json
 import os
+import stat
+import sys
 import tempfile
 from pathlib import Path
 
@@ -13,14 +18,28 @@ import yaml
 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:
-    """Write `text` to a temporary file beside `path`, fsync it, then rename it over `path`."""
+    """Write `text` to `path` so that a reader sees the old file or the new, never half.
+
+    A regular file (or none) is replaced by a temporary file beside it, fsynced and renamed
+    over it. A symlink is followed: its target is replaced and the link kept. A special file
+    (``/dev/stdout``, a pipe, a terminal) is written through, never replaced by a plain file.
+    A directory is refused (IsADirectoryError).
+    """
     path = Path(path)
+    kind = _kind(path)
+    if kind == "directory":
+        raise IsADirectoryError(errno.EISDIR, os.strerror(errno.EISDIR), str(path))
+    if kind == "special":  # appended: /dev/stdout redirected to a file keeps what came before
+        with open(path, "a", encoding="utf-8") as f:
+            f.write(text)
+        return path
+    target = Path(os.path.realpath(path))  # a symlink's target, even a dangling one
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
+        target.parent.mkdir(parents=True, exist_ok=True)
     except FileExistsError:  # an ancestor is a file: say so, not mkdir's "File exists"
         not_a_dir = NotADirectoryError(errno.ENOTDIR, os.strerror(errno.ENOTDIR), str(path.parent))
         raise not_a_dir from None
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
@@ -29,11 +48,76 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file the usual mode
-        os.replace(tmp, path)
+        os.replace(tmp, target)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def _kind(path: Path) -> str:
+    """'missing', 'file', 'directory' or 'special' (a device, pipe or socket), through links.
+    Whatever exists under /dev or /proc is special: ``/dev/stdout`` is a link to the file
+    descriptor, which is written to, even when it is a redirected regular file."""
+    try:
+        mode = os.stat(path).st_mode
+        if os.path.abspath(path).startswith(("/dev/", "/proc/")) and not stat.S_ISDIR(mode):
+            return "special"
+    except FileNotFoundError:
+        return "missing"
+    except NotADirectoryError:  # an ancestor is a file; writing will say so
+        return "missing"
+    if stat.S_ISDIR(mode):
+        return "directory"
+    return "file" if stat.S_ISREG(mode) else "special"
+
+
+def check_outputs(outputs: dict[str, str | Path | None], error: type[Exception]) -> None:
+    """Refuse, before any work starts, outputs that would fail or lose data at its end.
+
+    `outputs` maps a name for messages (``--json``, ``the checkpoint``) to a path, or None
+    when not given. Each must be non-empty, not a directory, and writable: a file is
+    probed by opening it to append (nothing is written), a missing one by creating its
+    directory and a temporary file there. No two may be one file (through links and ``..``);
+    special files (``/dev/stdout``) are written through, and two of them may coincide.
+    """
+    seen: dict[str, str] = {}
+    for name, path in outputs.items():
+        if path is None:
+            continue
+        if not str(path).strip():
+            raise error(f"{name} is an empty path.")
+        path = Path(path)
+        kind = _kind(path)
+        if kind == "directory":
+            raise error(f"{name} {path} is a directory, not a file.")
+        if kind != "special":
+            key = os.path.realpath(path)
+            if key in seen:
+                raise error(f"{seen[key]} and {name} are one file ({path}): name two files.")
+            seen[key] = name
+        try:
+            _probe(path, kind)
+        except OSError as e:
+            raise error(f"cannot write {name} {path}: {e.strerror or e}.") from None
+
+
+def _probe(path: Path, kind: str) -> None:
+    if kind == "special":
+        if not os.access(path, os.W_OK):
+            raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(path))
+        return
+    if kind == "file":
+        with open(path, "a"):
+            return
+    target = Path(os.path.realpath(path))
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise NotADirectoryError(errno.ENOTDIR, os.strerror(errno.ENOTDIR), str(path)) from None
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".probe", dir=target.parent)
+    os.close(fd)
+    os.unlink(tmp)
 
 
 def atomic_write_json(path: str | Path, data) -> Path:
@@ -61,7 +145,7 @@ def read_records(path: str | Path, error: type[Exception], what: str, header=Non
             continue
         try:
             record = json.loads(line)
-        except json.JSONDecodeError:
+        except (json.JSONDecodeError, RecursionError):  # RecursionError: nested too deeply
             record = None
         if not isinstance(record, dict):
             raise error(f"the {what} {path}: line {number} is corrupt")
@@ -69,6 +153,11 @@ def read_records(path: str | Path, error: type[Exception], what: str, header=Non
     if header is None or not records:
         return None, records
     key, value = header
+    if isinstance(records[0].get(key), str) and records[0][key] != value:
+        raise error(
+            f"{path} is a {what} of another format ({records[0][key]!r}, this ccb writes "
+            f"{value!r}); run without --resume to start over"
+        )
     if records[0].get(key) != value:
         raise error(f"{path} is not a ccb {what} (no header line)")
     return records[0], records[1:]
@@ -138,3 +227,157 @@ def load_yaml(source: str | Path, error: type[Exception], what: str):
         raise error(f"{what} is not valid YAML: {e}.") from None
     except RecursionError:
         raise error(f"{what} is nested too deeply.") from None
+
+
+# ---- run logs ---------------------------------------------------------------------------
+
+
+def lock_path(path: str | Path) -> Path:
+    """The lock file of the run log at `path`: ``<path>.lock``."""
+    path = Path(path)
+    return path.with_name(path.name + ".lock")
+
+
+def run_id(header: dict) -> str:
+    """A short hash of a run's header: every record of the run carries it."""
+    text = json.dumps(header, sort_keys=True, ensure_ascii=False, allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+class RunLog:
+    """The JSON-lines log of one long run (walkouts, assembly trials), for `resume`.
+
+    The file holds a header naming the run (its `kind` key holds the format), then one record
+    a line, each stamped ``"run": run_id(header)`` and flushed and fsynced as it is appended.
+
+    One writer at a time: `open` takes an exclusive lock on ``<path>.lock`` (flock), held
+    until `close`, so a second run on the same file fails at once naming the process that
+    holds it; the kernel drops the lock with its holder, even a killed one. Resuming checks
+    the header and then every record: one that does not carry this run's id, or that
+    `check` refuses, is an `error`, never data.
+    """
+
+    def __init__(self, path: str | Path, header: dict, *, kind: str, error: type, what: str):
+        self.path, self.header, self.kind = Path(path), header, kind
+        self.error, self.what, self.id = error, what, run_id(header)
+        self._lock: int | None = None
+
+    def __enter__(self) -> RunLog:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def open(self, resume: bool = False, check=None) -> list[dict]:
+        """Lock the log and start it: with `resume`, the records it holds for this run (each
+        passed to ``check(record, line)`` first), rewritten with the header; else the header
+        alone, replacing any file."""
+        check_outputs({f"the {self.what}": self.path}, self.error)
+        self._acquire()
+        try:
+            kept = self._resumed(check) if resume else []
+            stamped = [{**r, "run": self.id} for r in kept]
+            lines = "".join(
+                json.dumps(x, ensure_ascii=False) + "\n" for x in [self.header, *stamped]
+            )
+            atomic_write_text(self.path, lines)
+        except OSError as e:
+            self.close()
+            raise self.error(f"cannot write the {self.what} {self.path}: {e.strerror or e}.") from e
+        except BaseException:
+            self.close()
+            raise
+        return kept
+
+    def append(self, record: dict) -> None:
+        """Append one record as one JSON line, flushed and fsynced. An unterminated tail (from
+        a killed writer) is cut off first, so it can never glue onto this line."""
+        line = json.dumps({**record, "run": self.id}, ensure_ascii=False, allow_nan=False)
+        try:
+            with open(self.path, "a+b") as f:
+                size = f.seek(0, os.SEEK_END)
+                if size:
+                    f.seek(size - 1)
+                    if f.read(1) != b"\n":
+                        f.seek(0)
+                        f.truncate(f.read().rfind(b"\n") + 1)
+                f.write(line.encode() + b"\n")
+                f.flush()
+                os.fsync(f.fileno())
+        except OSError as e:
+            raise self.error(f"cannot write the {self.what} {self.path}: {e.strerror or e}.") from e
+
+    def close(self) -> None:
+        """Release the lock (removing its file); the log stays."""
+        if self._lock is None:
+            return
+        with contextlib.suppress(OSError):
+            os.unlink(lock_path(self.path))
+        os.close(self._lock)
+        self._lock = None
+
+    def _acquire(self) -> None:
+        lock = lock_path(self.path)
+        for _ in range(10):  # the holder may remove the file between our open and flock
+            try:
+                lock.parent.mkdir(parents=True, exist_ok=True)
+                fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as e:
+                raise self.error(f"cannot lock the {self.what} {lock}: {e.strerror or e}.") from e
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                holder = os.read(fd, 512).decode("utf-8", "replace").strip() or "another process"
+                os.close(fd)
+                raise self.error(
+                    f"the {self.what} {self.path} is in use by {holder}; wait for it to end or "
+                    f"write elsewhere."
+                ) from None
+            try:
+                same = os.fstat(fd).st_ino == os.stat(lock).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                command = " ".join(sys.argv[:4]) if sys.argv else "python"
+                os.ftruncate(fd, 0)
+                os.write(fd, f"process {os.getpid()} ({command})\n".encode())
+                self._lock = fd
+                return
+            os.close(fd)  # we locked a file its holder had just removed: take the new one
+        raise self.error(f"cannot lock the {self.what} {lock}: it keeps changing.")
+
+    def _resumed(self, check) -> list[dict]:
+        found, records = read_records(
+            self.path, self.error, self.what, (self.kind, self.header[self.kind])
+        )
+        if found is None:
+            return []
+        difference = _first_difference(found, self.header)
+        if difference is not None:
+            key, theirs, ours = difference
+            raise self.error(
+                f"the {self.what} {self.path} belongs to another run ({key} is {theirs!r} "
+                f"there, {ours!r} here); run without --resume to start over."
+            )
+        kept = []
+        for line, record in enumerate(records, 2):
+            if record.pop("run", None) != self.id:
+                raise self.error(
+                    f"the {self.what} {self.path}: line {line} belongs to another run (two "
+                    f"processes wrote it?); run without --resume to start over."
+                )
+            if check is not None:
+                check(record, line)
+            kept.append(record)
+        return kept
+
+
+def _first_difference(a, b, key: str = ""):
+    """(dotted key, a's value, b's value) where two JSON values first differ, or None."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in dict.fromkeys([*a, *b]):
+            d = _first_difference(a.get(k), b.get(k), f"{key}.{k}" if key else k)
+            if d is not None:
+                return d
+        return None
+    return None if a == b else (key, a, b)

@@ -23,9 +23,10 @@ Results never depend on the executor or the worker count: walkout ``index`` of c
 resets its simulator fully, and results come back sorted by (composition order, index).
 Only their wall time ``seconds`` differs from run to run.
 
-A ``checkpoint`` is JSON lines (``ccb.estimators``): a header naming the run, then each
-result as its chunk finishes, written by this process. ``resume=True`` skips the walkouts it
-already holds and refuses a checkpoint of another run.
+A ``checkpoint`` is JSON lines (``ccb.estimators.open_checkpoint``): a header naming the run,
+then each result as its chunk finishes, written by this process, which holds it locked for
+the run. ``resume=True`` skips the walkouts it already holds and refuses a checkpoint of
+another run, or one holding any walkout this run would not draw.
 
 Scripts that use the process pool need the usual ``if __name__ == "__main__":`` guard: each
 worker re-imports the main module, as with any non-fork start method.
@@ -33,9 +34,12 @@ worker re-imports the main module, as with any non-fork start method.
 
 from __future__ import annotations
 
+import ctypes
 import math
 import multiprocessing
 import os
+import signal
+import sys
 import threading
 import time
 from collections.abc import Iterable, Iterator, Sequence
@@ -52,18 +56,18 @@ from ccb import malloc
 from ccb.basis import CausalControlBasis, default_basis
 from ccb.composition import Composition
 from ccb.errors import CcbError, EstimatesError, ExecutionError
-from ccb.estimates import EstimateTable, WalkoutResult, append_jsonl, walkout_seed
+from ccb.estimates import EstimateTable, WalkoutResult, walkout_seed
 from ccb.estimators import (
     check_request,
     checkpoint_header,
     default_furniture,
     non_negative_int,
+    open_checkpoint,
     pointwise_result,
     positive_int,
     probe_scheduler,
-    resume_checkpoint,
-    write_checkpoint_header,
 )
+from ccb.models.baxter import NEUTRAL_ARM_Q
 from ccb.models.furniture import load_furniture
 from ccb.stats import Outcome
 
@@ -71,6 +75,8 @@ from .walkout import WalkoutConfig, WalkoutWorker, connect_task
 
 CHUNK = 10  # walkouts per chunk, at most: IPC costs < 2 %, a kill loses <= 10 per worker
 CONNECT_TIMEOUT = 5.0  # [s] to reach a Dask scheduler
+PR_SET_PDEATHSIG = 1  # prctl(2): the signal a Linux process gets when its parent exits
+ROTATION_TOLERANCE = 1e-6  # the most |R^T R - I|, |det R - 1| and bottom-row error of a start X_WT
 RUN_METHODS = ("walkout", "pointwise")
 
 Start = tuple[list[float], list[float], list[list[float]]]  # q_start, q_goal [rad]; X_WT 4x4
@@ -163,6 +169,8 @@ def run_walkouts(
         raise ExecutionError(
             "choose one executor: local workers, a Dask client or a scheduler address."
         )
+    if client is not None:
+        _check_client(client)
     if start is not None and method != "walkout":
         raise EstimatesError("a start state is only for walkouts (the online method).")
     labels = [Composition.parse(c).label for c in compositions]
@@ -173,52 +181,71 @@ def run_walkouts(
 
     items = [(label, i) for label in labels for i in range(n)]
     done: dict[tuple[str, int], WalkoutResult] = {}
+    log = None
     if checkpoint is not None:
         header = checkpoint_header(
             basis_hash=(basis or default_basis()).hash, method=method, seed=seed, n=n,
             compositions=labels, config=asdict(config), start=start,
         )  # fmt: skip
-        if resume:
-            wanted = set(items)
-            for r in resume_checkpoint(checkpoint, header):
-                if (r.composition_label, r.index) in wanted:
-                    done[r.composition_label, r.index] = r
-        else:
-            write_checkpoint_header(checkpoint, header)
+        log, kept = open_checkpoint(checkpoint, header, resume)
+        done = {(r.composition_label, r.index): r for r in kept}
     todo = [item for item in items if item not in done]
 
-    chunks = _execute(config, basis_yaml, method, seed, todo, start, workers, client, scheduler)
-    bar = tqdm(
-        total=len(items), initial=len(done), disable=not progress, unit="walkout",
-        desc=f"{config.action} {method} ({config.fidelity})", dynamic_ncols=True,
-    )  # fmt: skip
     try:
-        for results in chunks:
-            for r in results:
-                done[r.composition_label, r.index] = r
-                if checkpoint is not None:
-                    append_jsonl(checkpoint, r)
-            bar.update(len(results))
+        chunks = _execute(config, basis_yaml, method, seed, todo, start, workers, client, scheduler)
+        bar = tqdm(
+            total=len(items), initial=len(done), disable=not progress, unit="walkout",
+            desc=f"{config.action} {method} ({config.fidelity})", dynamic_ncols=True,
+        )  # fmt: skip
+        try:
+            for results in chunks:
+                for r in results:
+                    done[r.composition_label, r.index] = r
+                    if log is not None:
+                        log.append(r.to_dict())
+                bar.update(len(results))
+        finally:
+            chunks.close()  # stops the executor at once on an error or an interrupt
+            bar.close()
     finally:
-        chunks.close()  # stops the executor at once on an error or an interrupt
-        bar.close()
+        if log is not None:
+            log.close()
     return [done[item] for item in items]
 
 
 def _plain_start(start) -> Start | None:
-    """(q_start, q_goal, X_WT) as plain lists (picklable, JSON for the checkpoint header)."""
+    """(q_start, q_goal, X_WT) as plain lists (picklable, JSON for the checkpoint header),
+    checked: Drake ends the process on a non-finite joint position (a failed assertion is
+    a SystemExit), and it takes any 4x4 as a pose, so a walkout from a non-rigid X_WT would
+    be silently meaningless."""
     if start is None:
         return None
+    dof = len(NEUTRAL_ARM_Q)  # the walkout arm's joints
     try:
         q_start, q_goal, X_WT = start
         X = X_WT.GetAsMatrix4() if isinstance(X_WT, RigidTransform) else np.asarray(X_WT, float)
         q0, q1 = np.asarray(q_start, float), np.asarray(q_goal, float)
-        if X.shape != (4, 4) or q0.shape != q1.shape or q0.ndim != 1:
+        if X.shape != (4, 4) or q0.shape != (dof,) or q1.shape != (dof,):
             raise ValueError
     except (TypeError, ValueError):
         raise EstimatesError(
-            "a start state is (q_start, q_goal, X_WT): two joint vectors and a pose."
+            f"a start state is (q_start, q_goal, X_WT): two vectors of {dof} joint positions "
+            "[rad] and a 4x4 pose."
         ) from None
+    if not (np.isfinite(q0).all() and np.isfinite(q1).all()):
+        raise EstimatesError("a start state's joint positions must be finite [rad].")
+    R = X[:3, :3]
+    rigid = (
+        np.isfinite(X).all()
+        and np.abs(R.T @ R - np.eye(3)).max() <= ROTATION_TOLERANCE
+        and abs(np.linalg.det(R) - 1.0) <= ROTATION_TOLERANCE  # not a reflection
+        and np.abs(X[3] - (0.0, 0.0, 0.0, 1.0)).max() <= ROTATION_TOLERANCE  # not transposed
+    )
+    if not rigid:
+        raise EstimatesError(
+            "a start state's X_WT must be a finite rigid transform: a rotation orthonormal to "
+            f"{ROTATION_TOLERANCE:g} and the bottom row 0 0 0 1."
+        )
     return q0.tolist(), q1.tolist(), X.tolist()
 
 
@@ -262,10 +289,67 @@ def _pool(workers: int) -> ProcessPoolExecutor:
     """This process's pool of ``workers`` processes, started on first use and kept with the
     workers' cached diagrams, so the next run (another action, a bench repetition, online
     walkouts) skips starting processes and building Simulators. Processes start as chunks
-    need them. `shutdown_pools` stops them; so does the interpreter's exit."""
+    need them. `shutdown_pools` stops them; so does the interpreter's exit, and they end
+    with this process however it ends (`_worker_start`)."""
     if (pool := _pools.get(workers)) is None:
-        pool = _pools[workers] = ProcessPoolExecutor(workers, mp_context=_pool_context())
+        pool = _pools[workers] = ProcessPoolExecutor(
+            workers, mp_context=_pool_context(), initializer=_worker_start
+        )
     return pool
+
+
+def _worker_start() -> None:
+    """Each pool worker's initializer: the worker ends when the process that owns the pool
+    does, however that ends (SIGKILL too). Else a worker (about 300 MB) would wait forever
+    on its call queue, whose write end it holds itself, and keep the fork server alive: the
+    server exits only once every holder of its liveness pipe, the workers too, closed it.
+
+    - A daemon thread waits on the owner's sentinel, a pipe only the owner holds open, and
+      ends the worker: any platform, either start method, but it needs the GIL.
+    - Forked by the fork server on Linux, the worker also has the kernel SIGKILL it when the
+      server exits (PR_SET_PDEATHSIG), even inside a long Drake call, and closes its copy
+      of the server's liveness pipe (it starts no processes), so the server exits with the
+      owner. PDEATHSIG is set first, so the server cannot exit before it holds.
+
+    Ctrl-C signals the whole process group, and the owner stops its workers itself
+    (`_on_pool`), so a worker ignores SIGINT rather than print a traceback."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    owner = multiprocessing.parent_process()
+    if owner is None:
+        return
+    if os.getppid() != owner.pid:  # the parent is the fork server
+        _die_with_parent()
+        _leave_forkserver()
+    threading.Thread(target=_exit_with, args=(owner,), name="ccb-owner", daemon=True).start()
+
+
+def _exit_with(owner) -> None:
+    owner.join()  # returns once the owner's end of the sentinel pipe is closed: it exited
+    os._exit(1)
+
+
+def _die_with_parent() -> bool:
+    """Have Linux SIGKILL this process when its parent exits; False where it cannot."""
+    if sys.platform != "linux":
+        return False
+    try:
+        return ctypes.CDLL(None).prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) == 0
+    except (OSError, AttributeError):  # no libc, or no prctl in it
+        return False
+
+
+def _leave_forkserver() -> None:
+    """Close this worker's copy of the fork server's liveness pipe (see `_worker_start`)."""
+    from multiprocessing import forkserver
+
+    server = getattr(forkserver, "_forkserver", None)
+    fd = getattr(server, "_forkserver_alive_fd", None)  # private: absent, the thread still acts
+    if isinstance(fd, int):
+        server._forkserver_alive_fd = None
+        try:
+            os.close(fd)
+        except OSError:
+            pass
 
 
 def shutdown_pools() -> None:
@@ -342,15 +426,34 @@ def _on_scheduler(address: str, args, todo, start) -> Iterator[list[WalkoutResul
 
 def _on_dask(client, args, todo, start) -> Iterator[list[WalkoutResult]]:
     distributed = _distributed()
+    try:  # a cluster with no workers would hold the chunks forever
+        client.wait_for_workers(1, timeout=CONNECT_TIMEOUT)
+    except TimeoutError:
+        raise ExecutionError(
+            f"the Dask scheduler has no workers (none joined within {CONNECT_TIMEOUT:g} s); "
+            "start some with `dask worker ADDRESS`."
+        ) from None
     slots = max(1, sum(client.nthreads().values()))
     futures = [
         client.submit(run_chunk, *args, chunk, start, pure=False) for chunk in _chunks(todo, slots)
     ]
-    try:
-        for future in distributed.as_completed(futures):
+    try:  # this client's loop: as_completed would otherwise want a default client
+        for future in distributed.as_completed(futures, loop=client.loop):
             yield _result(future)
     finally:
         client.cancel(futures)
+
+
+def _check_client(client) -> None:
+    """Refuse a ``client`` that is not a `dask.distributed.Client` before any work starts."""
+    if isinstance(client, str | bytes | os.PathLike):
+        raise ExecutionError(
+            f"client= takes a dask.distributed.Client; for an address use scheduler={client!r}."
+        )
+    if not isinstance(client, _distributed().Client):
+        raise ExecutionError(
+            f"client= takes a dask.distributed.Client, not a {type(client).__name__}."
+        )
 
 
 def _distributed():
@@ -406,8 +509,9 @@ def estimate(
     """
     basis = basis or default_basis()
     space = check_request(
-        basis, action, method=method, n=n, steps=steps, seed=seed, workers=workers
-    )
+        basis, action, method=method, n=n, steps=steps, seed=seed, workers=workers,
+        time_step=time_step, ready_noise=ready_noise,
+    )  # fmt: skip
     config = WalkoutConfig(
         furniture=default_furniture(action, furniture), action=action, fidelity=fidelity,
         steps=steps, starts=starts, ready_noise=ready_noise,

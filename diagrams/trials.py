@@ -4,10 +4,11 @@ Trial k of a run with seed S uses the scenario seed S + k: the parts' placement 
 table is drawn from it (`ccb.diagrams.scenario.Scenario.seed`), so a trial is reproduced by
 its seed alone and a resumed run draws the same scenes as an uninterrupted one.
 
-The results file is JSON lines: a header naming the run (furniture, seed, trials, method,
-retry, the basis and the estimates used), then one line per trial, written, flushed and
-fsynced as soon as the trial ends. `resume=True` keeps the trials the file holds and runs only
-the missing seeds; a file of another run is refused.
+The results file is a `ccb.io.RunLog`: a header naming the run (furniture, seed, trials,
+method, retry, the basis and the estimates used), then one line per trial, written, flushed
+and fsynced as soon as the trial ends, by the one process that holds it locked. `resume=True`
+keeps the trials the file holds and runs only the missing seeds; a file of another run, or a
+trial that is not one of this run's, is refused.
 """
 
 from __future__ import annotations
@@ -24,12 +25,13 @@ from tqdm import tqdm
 
 from ccb.basis import default_basis
 from ccb.errors import ExecutionError, ScenarioError
-from ccb.io import atomic_write_text, read_records
+from ccb.io import RunLog, check_outputs
 from ccb.pddl import plan as pddl_plan
 
 METHODS = ("estimates", "online")
 RETRIES = ("same", "next")
-RESULTS_FORMAT = "ccb-assembly-trials/1"
+MAX_TRIALS = 100_000  # far above any real run (the paper ran 10 and 6)
+RESULTS_FORMAT = "ccb-assembly-trials/2"  # 2: each trial carries its run id
 
 
 def run_trials(
@@ -69,6 +71,8 @@ def run_trials(
     from ccb.systems.supervisor import SupervisorSettings
 
     _check_int("trials", trials, 1)
+    if trials > MAX_TRIALS:
+        raise ScenarioError(f"trials must be at most {MAX_TRIALS}, not {trials}")
     _check_int("seed", seed, 0)
     if method not in METHODS:
         raise ExecutionError(f"unknown method {method!r}; choose one of: {', '.join(METHODS)}")
@@ -98,11 +102,11 @@ def run_trials(
     }
     seeds = [seed + k for k in range(trials)]
     done: dict[int, dict] = {}
+    log = None
     if results is not None:
-        results = Path(results)
-        kept = _resume(results, header) if resume else []
-        done = {t["seed"]: t for t in kept if t.get("seed") in seeds}
-        _start(results, header, [done[s] for s in seeds if s in done])
+        check_outputs({"the trials file": results, "the recording": record}, ExecutionError)
+        log = RunLog(results, header, kind="results", error=ExecutionError, what="trials file")
+        done = {t["seed"]: t for t in log.open(resume, _trial_check(results, seeds))}
     if on_trial is not None:
         for s in seeds:
             if s in done:
@@ -132,14 +136,16 @@ def run_trials(
                 ) from e
             row["wall_s"] = time.perf_counter() - started  # build + simulate + record
             row = json.loads(json.dumps(row, ensure_ascii=False))
-            if results is not None:
-                _append(results, row)
+            if log is not None:
+                log.append(row)
             done[s] = row
             bar.update(1)
             if on_trial is not None:
                 on_trial(row)
     finally:
         bar.close()
+        if log is not None:
+            log.close()
     rows = [done[s] for s in seeds]
     return {"furniture": spec.name, "trials": rows, "summary": summarize(rows)}
 
@@ -179,49 +185,17 @@ def _fingerprint(table) -> str:
     return hashlib.sha256(table.to_json().encode()).hexdigest()[:16]
 
 
-def _read(path: Path) -> tuple[dict | None, list[dict]]:
-    """The header and trials of a results file; (None, []) when it is missing or empty."""
-    header, trials = read_records(
-        path, ExecutionError, "assembly trials file", ("results", RESULTS_FORMAT)
-    )
-    for trial in trials:
-        if not isinstance(trial.get("seed"), int):
-            raise ExecutionError(f"the trials file {path} holds a trial without a seed")
-    return header, trials
+def _trial_check(path: Path, seeds: list[int]):
+    """A resumed trials file's check of each trial: one of this run's seeds, once."""
+    wanted, seen = set(seeds), set()
 
-
-def _resume(path: Path, header: dict) -> list[dict]:
-    """The trials already in `path` for the run `header` names ([] if there is no file)."""
-    found, trials = _read(path)
-    if found is None:
-        return []
-    for key in dict.fromkeys([*header, *found]):
-        if found.get(key) != header.get(key):
-            raise ExecutionError(
-                f"the trials file {path} belongs to another run ({key} is "
-                f"{found.get(key)!r} there, {header.get(key)!r} here); run without --resume "
-                "to start over"
+    def check(trial: dict, line: int) -> None:
+        s = trial.get("seed")
+        if isinstance(s, bool) or not isinstance(s, int) or s not in wanted or s in seen:
+            why = (
+                "appears twice" if isinstance(s, int) and s in seen else "is not one of this run's"
             )
-    return trials
+            raise ExecutionError(f"the trials file {path}: line {line}: trial seed {s!r} {why}")
+        seen.add(s)
 
-
-def _start(path: Path, header: dict, trials: list[dict]) -> None:
-    """(Re)write the results file: the header and the trials kept, atomically."""
-    lines = [header, *trials]
-    text = "".join(json.dumps(x, ensure_ascii=False) + "\n" for x in lines)
-    try:
-        atomic_write_text(path, text)
-    except OSError as e:
-        raise ExecutionError(f"cannot write the trials file {path}: {e.strerror or e}") from e
-
-
-def _append(path: Path, row: dict) -> None:
-    """Append one trial as one JSON line, flushed and fsynced."""
-    line = json.dumps(row, ensure_ascii=False) + "\n"
-    try:
-        with open(path, "a", encoding="utf-8") as f:
-            f.write(line)
-            f.flush()
-            os.fsync(f.fileno())
-    except OSError as e:
-        raise ExecutionError(f"cannot write the trials file {path}: {e.strerror or e}") from e
+    return check

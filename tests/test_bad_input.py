@@ -139,14 +139,18 @@ def test_a_walkout_time_step_or_horizon_out_of_range_is_refused(field, value, me
         (["compose", "--composition", ""], "must not be empty"),
         (["compose", "--composition", "pos, rot"], "is not a valid controller name"),
         (["compose", "--composition", "pos ◁ rot", "--part", "leg9"], "no 'insert' connection"),
-        (["compose", "--composition", "pos ◁ rot", "--steps", "-5"], "non-negative integer"),
+        (["compose", "--composition", "pos ◁ rot", "--steps", "-5"], "integer in [1, 100000]"),
         (["compose", "--composition", "pos ◁ rot", "--seed", "-1"], "non-negative integer"),
         (["compose", "--composition", "pos ◁ rot", "--seed", "1.5"], "expected an integer"),
         (["estimate", "insert", "--walkouts", "2.5"], "expected an integer"),
-        (["assemble", "swivel_chair", "--trials", "-1"], "non-negative integer"),
-        (["station", "--duration", "0"], "duration must be positive"),
-        (["station", "--duration", "-1"], "duration must be positive"),
-        (["station", "--duration", "nan"], "duration must be positive"),
+        (["assemble", "swivel_chair", "--trials", "-1"], "an integer in [1, 100000]"),
+        (["station", "--duration", "0"], "a number in [0.001, 3600]"),
+        (["station", "--duration", "-1"], "a number in [0.001, 3600]"),
+        (["station", "--duration", "nan"], "a number in [0.001, 3600], got nan"),
+        (["station", "--duration", "1e12"], "a number in [0.001, 3600]"),
+        (["estimate", "insert", "--workers", "1000000000000"], "an integer in [1, 1024]"),
+        (["estimate", "insert", "--ready-noise", "1e300"], "a number in [0, 3.14159]"),
+        (["estimate", "insert", "--time-step", "1e-9"], "a number in [1e-06, 1]"),
     ],
 )
 def test_bad_names_and_numbers_are_one_sentence(capsys, args, message):
@@ -291,8 +295,9 @@ def test_a_problem_pyperplan_rejects_is_a_short_planning_error(edit, message):
 
 def test_an_unwritable_json_path_is_one_sentence(tmp_path, capsys):
     (tmp_path / "file").write_text("")
-    line = bad(capsys, "plan", "table", "--json", str(tmp_path / "file" / "plan.json"))
-    assert line == f"ccb: error: cannot write {tmp_path / 'file' / 'plan.json'}: Not a directory"
+    path = tmp_path / "file" / "plan.json"
+    line = bad(capsys, "plan", "table", "--json", str(path))
+    assert line == f"ccb: error: cannot write --json {path}: Not a directory."
 
 
 def test_an_unwritable_recording_path_meets_the_user_without_a_traceback(tmp_path):
@@ -303,8 +308,8 @@ def test_an_unwritable_recording_path_meets_the_user_without_a_traceback(tmp_pat
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert done.returncode == 2 and "Traceback" not in done.stderr
-    last = done.stderr.strip().splitlines()[-1]  # Drake logs where Meshcat listens, above it
-    assert last == f"ccb: error: cannot access {tmp_path / 'file'}: Not a directory"
+    path = tmp_path / "file" / "station.html"  # refused before Meshcat starts: one line
+    assert done.stderr == f"ccb: error: cannot write --record {path}: Not a directory.\n"
 
 
 # ---- a Dask scheduler address where no scheduler answers --------------------------------

@@ -35,7 +35,7 @@ def test_station_runs_records_and_reports(tmp_path):
         (["station", "--scenario", "/nonexistent.yaml"], "does not exist"),
         (["compose", "--composition", "pos ◁ pos"], "repeats"),
         (["compose", "--composition", "screw ◁ rot ◁ pos"], "does not allow"),
-        (["compose", "--composition", "pos ◁ rot", "--steps", "0"], "positive"),
+        (["compose", "--composition", "pos ◁ rot", "--steps", "0"], "an integer in [1, 100000]"),
         (["nosuchverb"], "invalid choice"),
     ],
 )

@@ -17,9 +17,7 @@ from ccb.estimates import (
     Estimate,
     EstimateTable,
     WalkoutResult,
-    append_jsonl,
     format_table,
-    read_jsonl,
     walkout_seed,
 )
 from ccb.stats import Outcome, eq1_score, mean_interval, wilson_interval
@@ -49,7 +47,7 @@ def table(spec=None, **kw):
     }
     rs = [r for label, k in spec.items() for r in results(label, **k)]
     made = EstimateTable.from_results(
-        default_basis(), "insert", rs, method="walkouts", fidelity="kinematic", steps=300, seed=0
+        default_basis(), "insert", rs, method="walkout", fidelity="kinematic", steps=300, seed=0
     )
     return EstimateTable(**{**made.to_dict(), "estimates": made.estimates, **kw})
 
@@ -387,35 +385,6 @@ def test_failed_save_leaves_the_previous_file_intact(tmp_path, monkeypatch):
 
 
 # ---- checkpoints and seeds ------------------------------------------------------------------
-
-
-def test_jsonl_round_trip(tmp_path):
-    path = tmp_path / "w.ckpt.jsonl"
-    rs = results("pos ◁ rot", met=2, partial=[0.25], failed=1)
-    for r in rs:
-        append_jsonl(path, r)
-    assert read_jsonl(path) == rs
-    assert read_jsonl(tmp_path / "none.jsonl") == []
-
-
-def test_jsonl_skips_a_truncated_last_line_and_appends_cleanly(tmp_path):
-    path = tmp_path / "w.ckpt.jsonl"
-    rs = results("pos ◁ rot", met=3)
-    for r in rs[:2]:
-        append_jsonl(path, r)
-    with open(path, "a") as f:  # a writer killed mid-line
-        f.write(json.dumps(rs[2].to_dict())[:25])
-    assert read_jsonl(path) == rs[:2]
-    append_jsonl(path, rs[2])  # the resumed run cuts the partial tail off first
-    assert read_jsonl(path) == rs
-    assert path.read_text().count("\n") == 3
-
-
-def test_jsonl_refuses_a_corrupt_middle_line(tmp_path):
-    path = tmp_path / "w.ckpt.jsonl"
-    path.write_text('{"broken": \n' + json.dumps(results("pos ◁ rot", met=1)[0].to_dict()) + "\n")
-    with pytest.raises(EstimatesError, match="line 1 is corrupt"):
-        read_jsonl(path)
 
 
 def test_walkout_seed_is_stable_distinct_and_63_bit():

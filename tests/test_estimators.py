@@ -15,9 +15,9 @@ from ccb.estimates import EstimateTable
 from ccb.estimators import (
     check_request,
     checkpoint_header,
+    open_checkpoint,
     pointwise_result,
     read_checkpoint,
-    resume_checkpoint,
 )
 from ccb.stats import Outcome
 
@@ -77,11 +77,11 @@ def test_a_checkpoint_names_its_run(tmp_path):
     header = checkpoint_header(
         basis_hash="abc", method="walkout", seed=0, n=2, compositions=("a",), config={"x": (1,)}
     )
-    assert resume_checkpoint(path, header) == []  # a missing checkpoint is started
-    assert read_checkpoint(path) == (header, [])
+    with open_checkpoint(path, header, resume=True)[0]:  # a missing checkpoint is started
+        assert read_checkpoint(path) == (header, [])
     other = {**header, "config": {"x": [2]}}
     with pytest.raises(EstimatesError, match=r"config.x is \[1\] there, \[2\] here"):
-        resume_checkpoint(path, other)
+        open_checkpoint(path, other, resume=True)
     path.write_text(path.read_text() + '{"broken": \n{"more": 1}\n')
     with pytest.raises(EstimatesError, match="line 2 is corrupt"):
         read_checkpoint(path)

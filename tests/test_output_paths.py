@@ -1,0 +1,121 @@
+"""Outputs are checked before any work starts, and never replace what is not a regular file.
+
+Colliding outputs used to lose data silently (--out X --json X: the summary replaced the
+table), an unwritable --json failed only at the end of the run (40 s of `ccb bench`, or
+every walkout of an estimate), and the atomic rename replaced /dev/stdout and /dev/full with
+plain files.
+"""
+
+import os
+import stat
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from ccb.errors import CcbError
+from ccb.io import atomic_write_text, check_outputs
+
+KINEMATIC = ("--fidelity", "kinematic", "--steps", "20", "--workers", "1", "--quiet")
+
+
+def ccb(*args, timeout=300, **kw):
+    return subprocess.run(
+        [sys.executable, "-m", "ccb.cli", *args], capture_output=True, text=True,
+        timeout=timeout, **kw,
+    )  # fmt: skip
+
+
+def refused(out, *words) -> str:
+    assert out.returncode == 2, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in out.stderr, out.stderr
+    for word in words:
+        assert word in lines[0], lines[0]
+    return lines[0]
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["estimate", "insert", "--out", "X", "--json", "X"], ["--out and --json are one file"]),
+        (["estimate", "insert", "--out", "X", "--json", "X.ckpt.jsonl"], ["checkpoint and --json"]),
+        (["estimate", "insert", "--out", "d/../X", "--json", "X"], ["are one file"]),
+        (
+            ["assemble", "table", "--json", "T", "--record", "T.trials.jsonl"],
+            ["trials file and --record"],
+        ),
+        (["assemble", "table", "--record", "assemble.trials.jsonl"], ["trials file and --record"]),
+        (["station", "--record", "S", "--json", "S"], ["--json and --record are one file"]),
+        (["compose", "--composition", "pos ◁ rot", "--record", "C", "--json", "./C"], ["one file"]),
+        (["estimate", "insert", "--out", ""], ["--out: expected a path, got an empty string"]),
+        (["plan", "table", "--json", " "], ["--json: expected a path"]),
+        (
+            ["bench", "--json", "file/x.json"],
+            ["cannot write --json file/x.json", "Not a directory"],
+        ),
+        (["bench", "--json", "."], ["is a directory"]),
+        (["estimate", "insert", "--out", "file/t.json"], ["cannot write --out"]),
+    ],
+)
+def test_outputs_that_would_collide_or_fail_are_refused_before_any_work(tmp_path, args, words):
+    (tmp_path / "file").write_text("a file, not a directory")
+    (tmp_path / "d").mkdir()
+    started = time.monotonic()
+    refused(ccb(*args, cwd=tmp_path), *words)
+    assert time.monotonic() - started < 30  # [s] no walkout, trial or bench ran first
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d", "file"]  # nothing written
+
+
+def test_a_link_to_the_same_file_is_the_same_output(tmp_path):
+    (tmp_path / "link.json").symlink_to(tmp_path / "t.json")
+    refused(ccb("estimate", "insert", "--out", "t.json", "--json", "link.json", cwd=tmp_path),
+            "one file")  # fmt: skip
+
+
+def test_special_files_are_written_through_and_links_followed(tmp_path):
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    got = []
+    reader = threading.Thread(target=lambda: got.append(fifo.read_text()))
+    reader.start()
+    atomic_write_text(fifo, "through\n")
+    reader.join(timeout=10)
+    assert got == ["through\n"] and stat.S_ISFIFO(os.lstat(fifo).st_mode)  # still a pipe
+    target, link = tmp_path / "sub" / "t.json", tmp_path / "link.json"
+    link.symlink_to(target)
+    atomic_write_text(link, "new\n")  # a dangling link: its target is made
+    assert link.is_symlink() and target.read_text() == "new\n"
+    with pytest.raises(IsADirectoryError):
+        atomic_write_text(tmp_path, "x")
+
+
+def test_the_cli_writes_json_through_to_stdout(tmp_path):
+    done = ccb("plan", "table", "--json", "/dev/stdout", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert '"furniture": "table"' in done.stdout
+    assert stat.S_ISCHR(os.stat("/dev/null").st_mode)
+
+
+def test_a_full_device_is_a_clear_error_and_stays_a_device(tmp_path):
+    if not os.path.exists("/dev/full"):
+        pytest.skip("no /dev/full here")
+    refused(ccb("plan", "table", "--json", "/dev/full", cwd=tmp_path), "No space left on device")
+    assert stat.S_ISCHR(os.stat("/dev/full").st_mode)
+
+
+def test_check_outputs_refuses_collisions_and_allows_two_special_files(tmp_path):
+    check_outputs({"a": "/dev/null", "b": "/dev/null", "c": None}, CcbError)
+    with pytest.raises(CcbError, match="a and b are one file"):
+        check_outputs({"a": tmp_path / "x", "b": tmp_path / "y" / ".." / "x"}, CcbError)
+    with pytest.raises(CcbError, match="a is an empty path"):
+        check_outputs({"a": ""}, CcbError)
+
+
+def test_an_estimate_with_a_good_out_and_json_writes_both(tmp_path):
+    done = ccb("estimate", "insert", "--walkouts", "1", *KINEMATIC, "--out", "t.json",
+               "--json", "s.json", cwd=tmp_path)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert {p.name for p in tmp_path.iterdir()} == {"t.json", "t.json.ckpt.jsonl", "s.json"}
