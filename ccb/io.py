@@ -206,10 +206,12 @@ def load_yaml(source: str | Path, error: type[Exception], what: str):
     and nesting too deep for the parser.
     """
     if isinstance(source, Path):
-        try:
-            if source.stat().st_size > MAX_YAML_BYTES:
+        try:  # read at most one byte past the bound: /dev/zero reports a size of 0
+            with open(source, "rb") as f:
+                data = f.read(MAX_YAML_BYTES + 1)
+            if len(data) > MAX_YAML_BYTES:
                 raise error(f"{what} is larger than {MAX_YAML_BYTES >> 20} MiB.")
-            text = source.read_text(encoding="utf-8")
+            text = data.decode("utf-8")
         except (OSError, UnicodeDecodeError) as e:
             why = e.strerror if isinstance(e, OSError) and e.strerror else type(e).__name__
             raise error(f"cannot read {what}: {why}.") from None

@@ -21,7 +21,6 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
-import yaml
 from pyperplan import grounding
 from pyperplan.heuristics import blind, landmarks, lm_cut, relaxation
 from pyperplan.pddl.parser import Parser
@@ -35,6 +34,7 @@ from pyperplan.search import (
 )
 
 from ccb.errors import PlanningError
+from ccb.io import load_yaml
 
 CONNECT_ACTIONS = ("insert", "screw")
 
@@ -235,11 +235,19 @@ def load_goal_scene(path: str | Path) -> dict[str, np.ndarray]:
     Format: ``{furniture: NAME, parts: {PART: {xyz: [x, y, z], rpy: [r, p, y]}, ...}}``,
     xyz in [m], rpy in [rad] (Drake's convention, R = Rz(y) Ry(p) Rx(r)).
     """
-    try:
-        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-        raise PlanningError(f"Cannot read the goal scene {str(path)!r}: {exc}.") from exc
+    return read_goal_scene(path)[1]
+
+
+def read_goal_scene(path: str | Path) -> tuple[str, dict[str, np.ndarray]]:
+    """The furniture name and the part poses of a goal-scene file (see `load_goal_scene`),
+    read once by `ccb.io.load_yaml`: no aliases, duplicate keys, deep nesting or files over
+    1 MiB. Raises PlanningError, one sentence, for an unreadable or malformed scene."""
     where = f"The goal scene {str(path)!r}"
+    try:
+        data = load_yaml(Path(path), _GoalSceneYamlError, f"the goal scene {str(path)!r}")
+    except _GoalSceneYamlError as exc:  # a sentence: capitalised as ours are
+        message = str(exc)
+        raise PlanningError(message[:1].upper() + message[1:]) from None
     if not isinstance(data, dict) or not isinstance(data.get("furniture"), str):
         raise PlanningError(f"{where} needs a 'furniture' name at the top level.")
     parts = data.get("parts")
@@ -255,7 +263,11 @@ def load_goal_scene(path: str | Path) -> dict[str, np.ndarray]:
         X = np.eye(4)
         X[:3, :3], X[:3, 3] = _rpy_matrix(rpy), xyz
         poses[str(name)] = X
-    return poses
+    return data["furniture"], poses
+
+
+class _GoalSceneYamlError(PlanningError):
+    """`load_yaml`'s refusal of a goal scene, before it is capitalised."""
 
 
 @dataclass(frozen=True)
@@ -356,9 +368,19 @@ def _site_pose(site_poses, part: str, site: str) -> np.ndarray:
 
 def _triple(value, what: str) -> np.ndarray:
     ok = isinstance(value, list) and len(value) == 3
-    if not ok or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value):
+    if not ok or not all(_is_finite_number(v) for v in value):
         raise PlanningError(f"{what} must be a list of three numbers, not {value!r}.")
     return np.array(value, dtype=float)
+
+
+def _is_finite_number(value) -> bool:
+    """A finite int or float, not a bool: a NaN pose would match no site, silently."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an integer too large for a float
+        return False
 
 
 def _rpy_matrix(rpy: np.ndarray) -> np.ndarray:

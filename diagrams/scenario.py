@@ -1,14 +1,35 @@
-"""The typed scenario a station is built from, loadable from YAML with Drake's `yaml_load_typed`."""
+"""The typed scenario a station is built from, loadable from YAML with Drake's `yaml_load_typed`.
+
+The YAML is first read by `ccb.io.load_yaml` (no aliases, duplicate keys, deep nesting or
+files over 1 MiB), then typed by `yaml_load_typed`; `Scenario.validate` checks every field's
+type and range, whether the scenario came from YAML or from Python.
+"""
 
 import dataclasses as dc
 import math
+import numbers
 from pathlib import Path
 
+import numpy as np
 from pydrake.common.yaml import yaml_load_typed
 from pydrake.multibody.plant import MultibodyPlantConfig
 
 from ccb.errors import ScenarioError
+from ccb.io import MAX_YAML_BYTES, load_yaml
 from ccb.models.furniture import FURNITURE_NAMES
+
+# [s] the controllers' update period, `ccb.composer.DEFAULT_PERIOD` (not imported: that
+# module compiles its kernels on import). A plant step is at most one period, and at least
+# 1/MAX_STEPS_PER_UPDATE of it, so that a tiny time step cannot make a run endless.
+CONTROLLER_PERIOD = 0.05
+MAX_STEPS_PER_UPDATE = 1000
+MIN_TIME_STEP = CONTROLLER_PERIOD / MAX_STEPS_PER_UPDATE  # [s]
+MAX_DISTANCE = 10.0  # [m] of any position or length from Baxter's base: the station's size
+MAX_YAW = 4 * math.pi  # [rad] of a yaw bound
+MAX_TRIES = 10_000  # placement draws per part: the worst case is a few seconds per restart
+MAX_SEED = 2**64 - 1
+CONTACT_MODELS = ("point", "hydroelastic", "hydroelastic_with_fallback")
+CONTACT_SURFACES = ("triangle", "polygon")
 
 
 def _default_plant_config() -> MultibodyPlantConfig:
@@ -32,7 +53,7 @@ class Placement:
     jig_y: list[float] = dc.field(default_factory=lambda: [-0.22, -0.18])
     jig_yaw: list[float] = dc.field(default_factory=lambda: [-0.05, 0.05])
     clearance: float = 0.03  # [m] kept free between part footprints
-    max_tries: int = 2000  # rejection-sampling budget for one station
+    max_tries: int = 2000  # rejection-sampling budget for one station, at most MAX_TRIES
 
 
 @dc.dataclass
@@ -51,51 +72,173 @@ class Scenario:
     placement: Placement = dc.field(default_factory=Placement)
 
     def validate(self) -> "Scenario":
-        """Raise ScenarioError on the first field that is out of range; returns self."""
-        if self.furniture not in FURNITURE_NAMES:
+        """Raise ScenarioError on the first field of the wrong type or out of range; returns
+        self. Every number must be finite; lengths are within MAX_DISTANCE, yaws within
+        MAX_YAW, the plant step in [MIN_TIME_STEP, CONTROLLER_PERIOD]."""
+        if not isinstance(self.furniture, str) or self.furniture not in FURNITURE_NAMES:
             names = ", ".join(FURNITURE_NAMES)
             raise ScenarioError(f"unknown furniture {self.furniture!r}; choose one of: {names}")
-        if not isinstance(self.seed, int) or self.seed < 0:
-            raise ScenarioError(f"the seed must be a non-negative integer, not {self.seed!r}")
-        dt = self.plant_config.time_step
+        seed = self.seed
+        if not _is_integer(seed) or seed < 0:
+            raise ScenarioError(f"the seed must be a non-negative integer, not {_show(seed)}")
+        if seed > MAX_SEED:
+            raise ScenarioError("the seed must be below 2**64")
+        self._validate_plant_config()
+        for name in ("arm_kp", "arm_kd", "gripper_kp", "gripper_kd"):
+            _number(getattr(self, name), name, low=0.0, open_low=True)
+        _number(self.work_table_height, "work_table_height", 0.0, True, MAX_DISTANCE, " m")
+        _number(self.work_table_x, "work_table_x", -MAX_DISTANCE, False, MAX_DISTANCE, " m")
+        p = self.placement
+        if not isinstance(p, Placement):
+            raise ScenarioError(f"placement must be a Placement, not {type(p).__name__}")
+        for name in ("x", "y", "jig_x", "jig_y"):
+            _interval(getattr(p, name), f"placement.{name}", MAX_DISTANCE, " m")
+        for name in ("yaw", "jig_yaw"):
+            _interval(getattr(p, name), f"placement.{name}", MAX_YAW, " rad")
+        center = p.reach_center
+        if not (_is_pair(center) and all(abs(v) <= MAX_DISTANCE for v in center)):
+            raise ScenarioError(
+                f"placement.reach_center must be [x, y], finite and within ±{MAX_DISTANCE:g} m, "
+                f"not {_show(center)}"
+            )
+        _number(p.reach_radius, "placement.reach_radius", 0.0, True, MAX_DISTANCE, " m")
+        _number(p.clearance, "placement.clearance", 0.0, False, MAX_DISTANCE, " m")
+        if not _is_integer(p.max_tries) or not 1 <= p.max_tries <= MAX_TRIES:
+            raise ScenarioError(
+                f"placement.max_tries must be an integer in [1, {MAX_TRIES}], "
+                f"not {_show(p.max_tries)}"
+            )
+        return self
+
+    def _validate_plant_config(self) -> None:
+        config = self.plant_config
+        if not isinstance(config, MultibodyPlantConfig):
+            raise ScenarioError(
+                f"plant_config must be a MultibodyPlantConfig, not {type(config).__name__}"
+            )
+        dt = config.time_step
         if not (math.isfinite(dt) and dt > 0):
             raise ScenarioError(f"the plant time step must be positive, not {dt!r}")
-        if self.plant_config.discrete_contact_approximation != "sap":
+        if not MIN_TIME_STEP <= dt <= CONTROLLER_PERIOD:
+            raise ScenarioError(
+                f"the plant time step must be in [{MIN_TIME_STEP:g}, {CONTROLLER_PERIOD:g}] s "
+                f"(one to {MAX_STEPS_PER_UPDATE} plant steps per controller update), not {dt!r}"
+            )
+        if config.discrete_contact_approximation != "sap":
             raise ScenarioError("the station needs discrete_contact_approximation 'sap' (welds)")
-        for name in ("arm_kp", "arm_kd", "gripper_kp", "gripper_kd", "work_table_height"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ScenarioError(f"{name} must be positive, not {value!r}")
-        p = self.placement
-        for name in ("x", "y", "yaw", "jig_x", "jig_y", "jig_yaw"):
-            lo_hi = getattr(p, name)
-            if len(lo_hi) != 2 or not lo_hi[0] <= lo_hi[1]:
-                raise ScenarioError(f"placement.{name} must be [low, high], not {lo_hi!r}")
-        if len(p.reach_center) != 2 or not p.reach_radius > 0:
-            raise ScenarioError("placement.reach_center must be [x, y] and reach_radius > 0")
-        if p.clearance < 0 or p.max_tries < 1:
-            raise ScenarioError("placement.clearance must be >= 0 and max_tries >= 1")
-        return self
+        for name, choices in (
+            ("contact_model", CONTACT_MODELS),
+            ("contact_surface_representation", CONTACT_SURFACES),
+        ):
+            if getattr(config, name) not in choices:
+                raise ScenarioError(
+                    f"plant_config.{name} must be one of {', '.join(choices)}, "
+                    f"not {getattr(config, name)!r}"
+                )
+        # Drake aborts the process (not an exception) on some of these out of range.
+        for name in ("penetration_allowance", "stiction_tolerance"):
+            _number(getattr(config, name), f"plant_config.{name}", low=0.0, open_low=True)
+        _number(config.sap_near_rigid_threshold, "plant_config.sap_near_rigid_threshold", 0.0)
+
+
+def _is_integer(value) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def _finite(value) -> float | None:
+    """`value` as a float when it is a finite real number (not a bool), else None."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        return None
+    try:
+        number = float(value)
+    except (OverflowError, ValueError):
+        return None
+    return number if math.isfinite(number) else None
+
+
+def _show(value) -> str:
+    """A short repr of a user's value (a huge integer has no repr within Python's limit)."""
+    if _is_integer(value) and abs(value) > MAX_SEED:
+        return "a huge integer"
+    return repr(value)[:80]
+
+
+def _number(value, name: str, low: float, open_low: bool = False, high=math.inf, unit="") -> None:
+    """Raise ScenarioError unless `value` is a finite number in [low, high] (or (low, high])."""
+    number = _finite(value)
+    if number is None or number < low or (open_low and number == low) or number > high:
+        if low == 0:
+            low_text = "positive" if open_low else "non-negative"
+        else:
+            low_text = f"at least {low:g}{unit}"
+        high_text = f" and at most {high:g}{unit}" if math.isfinite(high) else ""
+        raise ScenarioError(
+            f"{name} must be {low_text}{high_text} (a finite number), not {_show(value)}"
+        )
+
+
+def _is_pair(value) -> bool:
+    return (
+        isinstance(value, list | tuple | np.ndarray)
+        and len(value) == 2
+        and all(_finite(v) is not None for v in value)
+    )
+
+
+def _interval(value, name: str, bound: float, unit: str) -> None:
+    if not (_is_pair(value) and value[0] <= value[1] and all(abs(v) <= bound for v in value)):
+        raise ScenarioError(
+            f"{name} must be [low, high], finite and within ±{bound:.4g}{unit}, not {_show(value)}"
+        )
+
+
+class _YamlError(ScenarioError):
+    """load_yaml's refusal, re-worded as the other malformed-scenario messages are."""
+
+
+def _scenario_text(path: Path) -> str:
+    """The text of a scenario file: a regular file, UTF-8, at most MAX_YAML_BYTES."""
+    if not path.exists():
+        raise ScenarioError(f"the scenario file {str(path)!r} does not exist")
+    if not path.is_file():
+        raise ScenarioError(f"the scenario file {str(path)!r} is not a file")
+    try:
+        with path.open("rb") as f:
+            data = f.read(MAX_YAML_BYTES + 1)
+    except OSError as e:
+        raise ScenarioError(f"cannot read the scenario file {str(path)!r}: {e.strerror}") from None
+    if len(data) > MAX_YAML_BYTES:
+        raise ScenarioError(f"the scenario file {str(path)!r} is larger than 1 MiB")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ScenarioError("the scenario YAML is malformed: it is not UTF-8 text") from None
 
 
 def load_scenario(path: str | Path | None = None, *, data: str | None = None, **overrides):
-    """Load a Scenario from a YAML file or string (missing keys keep their defaults)."""
-    try:
-        if path is not None:
-            if not Path(path).exists():
-                raise ScenarioError(f"the scenario file {str(path)!r} does not exist")
-            if not Path(path).is_file():
-                raise ScenarioError(f"the scenario file {str(path)!r} is not a file")
-            scenario = yaml_load_typed(schema=Scenario, filename=str(path), defaults=Scenario())
-        elif data is not None:
+    """Load a Scenario from a YAML file or string (missing keys keep their defaults).
+
+    `overrides` set fields by name (None leaves a field as loaded); the result is validated.
+    """
+    unknown = sorted(set(overrides) - {f.name for f in dc.fields(Scenario)})
+    if unknown:
+        raise ScenarioError(f"unknown scenario field(s): {', '.join(unknown)}")
+    if path is not None:
+        data = _scenario_text(Path(path))
+    if data is None:
+        scenario = Scenario()
+    else:
+        if not isinstance(data, str):
+            raise ScenarioError(f"the scenario YAML must be text, not {type(data).__name__}")
+        try:
+            load_yaml(data, _YamlError, "it")  # aliases, duplicate keys, depth, size
+        except _YamlError as e:
+            raise ScenarioError(f"the scenario YAML is malformed: {e}") from None
+        try:
             scenario = yaml_load_typed(schema=Scenario, data=data, defaults=Scenario())
-        else:
-            scenario = Scenario()
-    except ScenarioError:
-        raise
-    except Exception as e:  # yaml_load_typed raises RuntimeError/TypeError/yaml errors
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise ScenarioError(f"the scenario YAML is malformed: {first}") from None
+        except Exception as e:  # yaml_load_typed raises RuntimeError/TypeError/yaml errors
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise ScenarioError(f"the scenario YAML is malformed: {first}") from None
     for key, value in overrides.items():
         if value is not None:
             setattr(scenario, key, value)

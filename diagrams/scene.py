@@ -1,8 +1,9 @@
 """Connection-site poses of furniture parts, from the SDFormat frames through Drake.
 
-A goal scene places parts (``ccb.pddl.load_goal_scene``); the sites ride rigidly on their
-parts, so their world poses are X_WS = X_WP X_PS. The offsets X_PS are read once per furniture
-from a small plant of its parts and cached.
+A goal scene places parts (``ccb.pddl.read_goal_scene``, which reads its YAML once with
+``ccb.io.load_yaml``); the sites ride rigidly on their parts, so their world poses are
+X_WS = X_WP X_PS. The offsets X_PS are read once per furniture from a small plant of its parts
+and cached.
 """
 
 from __future__ import annotations
@@ -13,12 +14,11 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
-import yaml
 from pydrake.multibody.plant import MultibodyPlant
 
 from ccb.errors import ModelError, PlanningError
 from ccb.models.furniture import FurnitureSpec, add_furniture, decode_site_name, make_parser
-from ccb.pddl import infer_goal, load_goal_scene
+from ccb.pddl import infer_goal, read_goal_scene
 
 
 def site_offsets(spec: FurnitureSpec) -> dict[str, dict[str, np.ndarray]]:
@@ -79,8 +79,7 @@ def goal_from_scene(spec: FurnitureSpec, path: str | Path) -> tuple[tuple[str, s
     when no connection holds.
     """
     where = f"The goal scene {str(path)!r}"
-    furniture = _furniture_name(path, where)
-    poses = load_goal_scene(path)  # PlanningError if unreadable or malformed
+    furniture, poses = read_goal_scene(path)  # PlanningError if unreadable or malformed
     if furniture != spec.name:
         raise PlanningError(f"{where} shows the furniture {furniture!r}, not {spec.name!r}.")
     names = [p.name for p in spec.parts]
@@ -122,17 +121,3 @@ def _undeclared_join(spec: FurnitureSpec, sites, position_tol=0.005, angle_tol=0
             if distance <= position_tol and np.arccos(cos) <= angle_tol:
                 return part_a, part_b
     return None
-
-
-def _furniture_name(path: str | Path, where: str):
-    """The scene's ``furniture``; a YAML syntax error as one line (PyYAML's spans several)."""
-    try:
-        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError):
-        return None  # load_goal_scene reports it
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(exc, "problem", None) or "a syntax error"
-        raise PlanningError(f"{where} is not valid YAML: {problem}{at}.") from exc
-    return data.get("furniture") if isinstance(data, dict) else None

@@ -3,15 +3,18 @@
 The URDF ships Collada (`.dae`) meshes, which Drake cannot read: the two DAE collision
 meshes fail a SceneGraph build and DAE visuals are dropped. At first use we convert every
 mesh to OBJ (visuals decimated, so that a Meshcat recording stays small), rewrite the URDF to
-point at them, and keep both in a cache directory. The cache is built in a temporary
-directory and renamed into place, so concurrent first uses never see a half-written cache,
-and it is rebuilt whenever its manifest is missing or does not match its files.
+point at them (by paths relative to the URDF, so the cache names none of its own location),
+and keep both in a cache directory. The cache is built in a temporary directory and renamed
+into place, so concurrent first uses never see a half-written cache, and it is rebuilt
+whenever its manifest is missing, malformed or does not match the SHA-256 of every file.
 """
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
+import math
 import os
 import re
 import shutil
@@ -32,7 +35,7 @@ SIDES = ("right", "left")
 NEUTRAL_ARM_Q = (0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0)
 # Finger joint travel [m]: 0 is closed, FINGER_OPEN is fully open.
 FINGER_OPEN = 0.020833
-_CACHE_FORMAT = 4  # bump when the conversion below changes
+_CACHE_FORMAT = 5  # bump when the conversion or the manifest below changes
 _VISUAL_MAX_FACES = 1500  # per visual mesh, after decimation
 _URDF_PACKAGE = "package://example-robot-data/robots/baxter_description/"
 
@@ -80,11 +83,37 @@ def description_dir() -> Path:
 
 
 def cache_root() -> Path:
-    """Where converted models live: $CCB_CACHE_DIR, else $XDG_CACHE_HOME/ccb, else ~/.cache/ccb."""
+    """Where converted models live: $CCB_CACHE_DIR, else $XDG_CACHE_HOME/ccb, else ~/.cache/ccb.
+
+    The directory must be an absolute path of UTF-8 text: a relative CCB_CACHE_DIR (or home)
+    or one that is not UTF-8 is refused with a ModelError; a relative XDG_CACHE_HOME is
+    ignored, as the XDG specification says.
+    """
     if env := os.environ.get("CCB_CACHE_DIR"):
-        return Path(env)
-    xdg = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(xdg) / "ccb"
+        return _checked_root(env, "CCB_CACHE_DIR")
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    if xdg and os.path.isabs(xdg):
+        return _checked_root(xdg, "XDG_CACHE_HOME") / "ccb"
+    try:
+        home = str(Path.home())
+    except (RuntimeError, KeyError):  # no HOME and no password entry
+        raise ModelError(
+            "cannot find a home directory for the model cache; set CCB_CACHE_DIR"
+        ) from None
+    return _checked_root(home, "the home directory") / ".cache" / "ccb"
+
+
+def _checked_root(value: str, name: str) -> Path:
+    """`value` as a Path; a ModelError unless it is absolute UTF-8 text."""
+    try:
+        value.encode("utf-8")
+    except UnicodeEncodeError:  # os.environ holds undecodable bytes as surrogates
+        raise ModelError(
+            f"{name} is not UTF-8 text; set CCB_CACHE_DIR to an absolute UTF-8 path"
+        ) from None
+    if not os.path.isabs(value):
+        raise ModelError(f"{name} must be an absolute path, not {value!r}")
+    return Path(value)
 
 
 @dataclass(frozen=True)
@@ -98,16 +127,28 @@ class BaxterModel:
 
 @cache
 def baxter_model() -> BaxterModel:
-    """The cached Drake-ready Baxter, converting it first if needed."""
+    """The cached Drake-ready Baxter, converting it first if needed (or the cache is broken).
+
+    Raises ModelError, one sentence, when the cache directory is refused (`cache_root`) or
+    cannot be written.
+    """
     src = description_dir()
-    key = hashlib.sha256(f"{_CACHE_FORMAT}:{src.resolve()}".encode()).hexdigest()[:12]
-    target = cache_root() / f"baxter-{key}"
+    root = cache_root()
+    key = hashlib.sha256(f"{_CACHE_FORMAT}:".encode() + os.fsencode(src.resolve())).hexdigest()[:12]
+    target = root / f"baxter-{key}"
     manifest = _read_manifest(target)
     if manifest is None:
-        _build_cache(src, target)
+        try:
+            _build_cache(src, target)
+        except OSError as e:
+            why = e.strerror or type(e).__name__
+            raise ModelError(
+                f"cannot write the Baxter model cache in {str(root)!r}: {why}; "
+                "set CCB_CACHE_DIR to a writable absolute path"
+            ) from None
         manifest = _read_manifest(target)
         if manifest is None:
-            raise ModelError(f"the Baxter model cache at {target} could not be built")
+            raise ModelError(f"the Baxter model cache at {str(target)!r} could not be built")
     return BaxterModel(
         urdf=target / "baxter.urdf",
         base_height=manifest["base_height"],
@@ -115,26 +156,54 @@ def baxter_model() -> BaxterModel:
     )
 
 
+def _sha256(path: Path) -> str:
+    with path.open("rb") as f:
+        return hashlib.file_digest(f, "sha256").hexdigest()
+
+
+def _is_finite(value) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
 def _read_manifest(target: Path) -> dict | None:
-    """The cache's manifest, or None when it is missing, unreadable or its files do not match."""
+    """The cache's manifest, or None when it is missing, unreadable, malformed, of another
+    format, or any file's SHA-256 differs from the one it lists (a mesh corrupted in place,
+    a truncated write)."""
     try:
-        manifest = json.loads((target / "manifest.json").read_text())
-        for rel, size in manifest["files"].items():
-            if (target / rel).stat().st_size != size:
+        manifest = json.loads((target / "manifest.json").read_text(encoding="utf-8"))
+        if not isinstance(manifest, dict) or manifest.get("format") != _CACHE_FORMAT:
+            return None
+        limits, files = manifest["effort_limits"], manifest["files"]
+        arm_joints = {n for side in SIDES for n in arm_joint_names(side)}
+        if not (
+            _is_finite(manifest["base_height"])
+            and isinstance(limits, dict)
+            and set(limits) == arm_joints
+            and all(_is_finite(v) and v > 0 for v in limits.values())
+            and isinstance(files, dict)
+            and "baxter.urdf" in files
+        ):
+            return None
+        for rel, digest in files.items():
+            path = target / rel
+            if Path(rel).is_absolute() or ".." in Path(rel).parts or not path.is_file():
+                return None
+            if _sha256(path) != digest:
                 return None
         return manifest
-    except (OSError, ValueError, KeyError, TypeError):
+    except (OSError, ValueError, KeyError, TypeError):  # ValueError: bad JSON or UTF-8
         return None
 
 
 def _build_cache(src: Path, target: Path) -> None:
     """Convert into a temporary sibling directory, then rename it into place atomically."""
+    if target.parent.exists() and not target.parent.is_dir():
+        raise NotADirectoryError(errno.ENOTDIR, os.strerror(errno.ENOTDIR), str(target.parent))
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=target.name + ".tmp-", dir=target.parent))
     try:
-        urdf_text = (src / "urdf" / "baxter.urdf").read_text()
+        urdf_text = (src / "urdf" / "baxter.urdf").read_text(encoding="utf-8")
         collision_meshes = _collision_mesh_paths(urdf_text)
-        files: dict[str, int] = {}
         mesh_bounds: dict[str, np.ndarray] = {}
         for dae in sorted(
             re.findall(re.escape(_URDF_PACKAGE) + r"(meshes/[^\"]+\.DAE)", urdf_text)
@@ -145,20 +214,20 @@ def _build_cache(src: Path, target: Path) -> None:
             mesh_bounds[dae] = _convert(
                 src / dae, tmp / obj_rel, decimate=dae not in collision_meshes
             )
-            files[obj_rel] = (tmp / obj_rel).stat().st_size
         # The head is not used: fix its pan joint so that nothing in the robot is unactuated.
         urdf_text = urdf_text.replace(
             'name="head_pan" type="revolute"', 'name="head_pan" type="fixed"'
         )
-        urdf_out = re.sub(
-            re.escape(_URDF_PACKAGE) + r"(meshes/[^\"]+)\.DAE",
-            lambda m: str(target / (m.group(1) + ".obj")),
-            urdf_text,
-        )
-        (tmp / "baxter.urdf").write_text(urdf_out)
-        files["baxter.urdf"] = len(urdf_out.encode())
+        # Relative to the URDF: Drake resolves them against its directory, wherever it is.
+        urdf_out = re.sub(re.escape(_URDF_PACKAGE) + r"(meshes/[^\"]+)\.DAE", r"\1.obj", urdf_text)
+        (tmp / "baxter.urdf").write_text(urdf_out, encoding="utf-8")
         # The pedestal mesh hangs below `base`; its lowest point [m] must touch the floor.
         base_height = -float(mesh_bounds["meshes/base/pedestal_link_collision.DAE"][0, 2])
+        files = {
+            path.relative_to(tmp).as_posix(): _sha256(path)
+            for path in sorted(tmp.rglob("*"))
+            if path.is_file()
+        }
         manifest = {
             "format": _CACHE_FORMAT,
             "source": str(src),
@@ -166,19 +235,33 @@ def _build_cache(src: Path, target: Path) -> None:
             "effort_limits": _arm_effort_limits(urdf_text),
             "files": files,
         }
-        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=1))
-        try:
-            os.rename(tmp, target)
-        except OSError:
-            # Another process won the race, or a corrupt cache is in the way: keep a good one.
-            if _read_manifest(target) is None:
-                stale = target.with_name(target.name + f".stale-{os.getpid()}")
-                os.rename(target, stale)
-                os.rename(tmp, target)
-                shutil.rmtree(stale, ignore_errors=True)
+        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=1), encoding="utf-8")
+        _install(tmp, target)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _install(tmp: Path, target: Path) -> None:
+    """Rename the built `tmp` to `target`; a whole cache already there (another process won
+    the race) is kept, a broken one (or a file) is moved aside and removed."""
+    for attempt in range(3):
+        try:
+            os.rename(tmp, target)
+            return
+        except OSError:
+            if _read_manifest(target) is not None:
+                return
+        stale = target.with_name(f"{target.name}.stale-{os.getpid()}-{attempt}")
+        try:
+            os.rename(target, stale)
+        except FileNotFoundError:  # another process moved it aside first
+            continue
+        if stale.is_dir() and not stale.is_symlink():
+            shutil.rmtree(stale, ignore_errors=True)
+        else:
+            stale.unlink(missing_ok=True)
+    os.rename(tmp, target)  # the last try: its OSError says why
 
 
 def _collision_mesh_paths(urdf_text: str) -> set[str]:
@@ -276,7 +359,8 @@ def reduced_urdf(active: tuple[str, ...], frozen: dict[str, float]) -> str:
     """
     from pydrake.math import RollPitchYaw, RotationMatrix
 
-    root = ET.fromstring(baxter_model().urdf.read_text())
+    urdf = baxter_model().urdf
+    root = ET.fromstring(urdf.read_text(encoding="utf-8"))
     for joint in root.iterfind("joint"):
         name, kind = joint.get("name"), joint.get("type")
         if name in active or kind == "fixed":
@@ -302,8 +386,8 @@ def reduced_urdf(active: tuple[str, ...], frozen: dict[str, float]) -> str:
     for transmission in root.findall("transmission"):
         if transmission.find("joint").get("name") not in active:
             root.remove(transmission)
-    for mesh in root.iterfind(".//mesh"):  # a URDF parsed from a string needs URIs
-        mesh.set("filename", Path(mesh.get("filename")).as_uri())
+    for mesh in root.iterfind(".//mesh"):  # a URDF parsed from a string needs absolute URIs
+        mesh.set("filename", (urdf.parent / mesh.get("filename")).as_uri())
     return ET.tostring(root, encoding="unicode")
 
 

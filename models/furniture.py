@@ -24,12 +24,12 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-import yaml
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
 
 from ccb.errors import ModelError
+from ccb.io import load_yaml
 
 FURNITURE_NAMES = ("swivel_chair", "table")
 ACTIONS = ("insert", "screw")
@@ -273,13 +273,13 @@ def load_furniture(name: str) -> FurnitureSpec:
     if name not in FURNITURE_NAMES:
         raise ModelError(f"unknown furniture '{name}'; choose one of: {', '.join(FURNITURE_NAMES)}")
     path = package_map_dir() / "furniture" / f"{name}.yaml"
+    raw = load_yaml(path, ModelError, f"the furniture metadata '{path}'")
     try:
-        raw = yaml.safe_load(path.read_text())
         parts = tuple(_as_part(p, name) for p in raw["parts"])
         sdf_url = str(raw["sdf"])
         raw_connections = raw.get("connections") or []
         interchangeable = tuple(tuple(str(n) for n in g) for g in raw.get("interchangeable", []))
-    except (OSError, yaml.YAMLError, KeyError, TypeError) as e:
+    except (KeyError, TypeError, AttributeError) as e:
         raise ModelError(f"cannot read furniture metadata '{path}' ({e})") from None
     by_name = {p.name: p for p in parts}
     if len(by_name) != len(parts) or raw.get("name") != name:

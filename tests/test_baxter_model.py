@@ -1,11 +1,11 @@
 """Baxter's converted-model cache: built once, rebuilt when corrupt, safe under races."""
 
+import hashlib
 import json
 import os
 import re
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
@@ -25,7 +25,7 @@ def test_the_cache_holds_obj_meshes_and_a_urdf_that_names_no_dae(fresh_cache):
     text = model.urdf.read_text()
     referenced = set(re.findall(r'filename="([^"]+)"', text))
     assert ".DAE" not in text and len(referenced) == 17  # the URDF's distinct meshes
-    assert all(Path(f).is_file() and f.endswith(".obj") for f in referenced)
+    assert all((model.urdf.parent / f).is_file() and f.endswith(".obj") for f in referenced)
     assert 0.9 < model.base_height < 0.95  # [m] the pedestal's foot stands on the floor
     assert model.effort_limits["right_s0"] == 50.0 and model.effort_limits["right_w2"] == 15.0
 
@@ -38,7 +38,8 @@ def test_a_corrupt_cache_is_rebuilt(fresh_cache):
     rebuilt = baxter.baxter_model()
     assert mesh.stat().st_size > 1000
     manifest = json.loads((rebuilt.urdf.parent / "manifest.json").read_text())
-    assert manifest["files"][str(mesh.relative_to(rebuilt.urdf.parent))] == mesh.stat().st_size
+    digest = hashlib.sha256(mesh.read_bytes()).hexdigest()
+    assert manifest["files"][mesh.relative_to(rebuilt.urdf.parent).as_posix()] == digest
 
 
 def test_two_processes_building_the_cache_at_once_leave_it_whole(fresh_cache):

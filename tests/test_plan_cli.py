@@ -150,7 +150,7 @@ def test_bad_goal_scenes_are_one_sentence(tmp_path, capsys, case, message):
 @pytest.mark.parametrize(
     ("text", "message"),
     [
-        ("furniture: [unclosed\n", "is not valid YAML: expected ',' or ']'"),
+        ("furniture: [unclosed\n", "is not valid YAML at line 2, column 1: expected ',' or ']'"),
         ("furniture: swivel_chair\n", "needs a non-empty 'parts' mapping"),
     ],
 )

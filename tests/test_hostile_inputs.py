@@ -1,0 +1,375 @@
+"""Hostile input files and environments: refused at once, in one sentence, never a hang, a
+traceback or a broken cache left behind.
+
+YAML expansion ("billion laughs"), deep nesting and duplicate keys in every YAML a user can
+hand ccb (goal scenes, scenarios, the furniture metadata); scenario values of the wrong type,
+non-finite or out of range (a tiny time step, a huge placement budget); a relative or
+non-UTF-8 CCB_CACHE_DIR; an ASCII-only stdout; a mesh cache corrupted in place.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from pydrake.multibody.plant import MultibodyPlantConfig
+
+from ccb.diagrams import scenario as scenario_module
+from ccb.diagrams.scenario import Placement, Scenario, load_scenario
+from ccb.errors import MAX_MESSAGE, ModelError, PlanningError, ScenarioError
+from ccb.models import baxter
+from ccb.models import furniture as furniture_module
+from ccb.pddl import load_goal_scene
+
+NAMES = "abcdefghi"
+
+
+def laughs(levels: int = 9) -> list[str]:
+    """YAML anchors, each a list of nine aliases of the one before: 9**levels strings."""
+    out = ['&a ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]']
+    for i in range(1, levels):
+        out.append(f"&{NAMES[i]} [" + ", ".join([f"*{NAMES[i - 1]}"] * 9) + "]")
+    return out
+
+
+def anchors(levels: int = 9) -> str:
+    """Top-level keys defining the anchors of `laughs`."""
+    return "".join(f"{NAMES[i]}: {text}\n" for i, text in enumerate(laughs(levels)))
+
+
+def ccb(*args: str, env=None, cwd=None, timeout: float = 60) -> subprocess.CompletedProcess:
+    """`ccb ARGS` in a fresh process, its output as bytes (an ASCII-only run must not be
+    decoded by us as UTF-8)."""
+    return subprocess.run(
+        [sys.executable, "-m", "ccb.cli", "--quiet", *args],
+        capture_output=True,
+        env=env,
+        cwd=cwd,
+        timeout=timeout,
+    )
+
+
+def refused(out: subprocess.CompletedProcess) -> str:
+    """Assert exit 2 and one short `ccb: error:` line without a traceback; return it."""
+    err = out.stderr.decode("utf-8", errors="backslashreplace")
+    assert out.returncode == 2, (out.returncode, err[-2000:])
+    assert "Traceback" not in err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("ccb: error: "), err[-2000:]
+    assert len(lines[0]) <= len("ccb: error: ") + MAX_MESSAGE
+    return lines[0]
+
+
+# ---- 1. every YAML reader refuses expansion, deep nesting and duplicate keys --------------
+
+
+def test_a_billion_laughs_goal_scene_is_refused_at_once(tmp_path):
+    # 9**9 strings from 374 bytes: the old reader built the repr of it for its message.
+    path = tmp_path / "goal.yaml"
+    path.write_text(
+        "furniture: swivel_chair\n"
+        + anchors(8)
+        + "parts: {column: {xyz: *h, rpy: [0, 0, 0]}, base: {xyz: *h, rpy: *h}}\n"
+    )
+    assert path.stat().st_size < 600
+    started = time.perf_counter()
+    line = refused(ccb("plan", "swivel_chair", "--goal-scene", str(path)))
+    assert "aliases (*name) are not allowed" in line and "lol" not in line
+    assert time.perf_counter() - started < 30
+
+
+def test_a_deeply_nested_goal_scene_is_one_sentence(tmp_path):
+    path = tmp_path / "goal.yaml"
+    path.write_text("furniture: swivel_chair\nparts: " + "[" * 50000 + "\n")
+    line = refused(ccb("plan", "table", "--goal-scene", str(path)))
+    assert "is nested too deeply" in line
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (anchors(4) + "furniture: swivel_chair\nparts: {base: *d}\n", "aliases"),
+        (
+            "furniture: swivel_chair\nparts: {base: {xyz: [0, 0, 0], rpy: [0, 0, 0]}}\nparts: {}\n",
+            "duplicate key 'parts'",
+        ),
+        (
+            "furniture: swivel_chair\nparts: {base: {xyz: [.nan, 0, 0], rpy: [0, 0, 0]}}\n",
+            "xyz of part 'base' must be a list of three numbers",
+        ),
+        (
+            "furniture: swivel_chair\nparts: {base: {xyz: [0, 0, 0], rpy: [0, 0, .inf]}}\n",
+            "rpy of part 'base' must be a list of three numbers",
+        ),
+        (
+            "furniture: swivel_chair\nparts: {base: {xyz: [0, 0, 1" + "0" * 400 + "], rpy: "
+            "[0, 0, 0]}}\n",
+            "xyz of part 'base' must be a list of three numbers",
+        ),
+    ],
+)
+def test_goal_scene_api_refuses_aliases_duplicates_and_non_finite_poses(tmp_path, text, message):
+    path = tmp_path / "goal.yaml"
+    path.write_text(text)
+    with pytest.raises(PlanningError, match=re.escape(message)):
+        load_goal_scene(path)
+
+
+def test_a_scenario_with_aliases_is_refused(tmp_path):
+    # The old reader accepted aliases (only the schema stopped the big expansions).
+    path = tmp_path / "scenario.yaml"
+    path.write_text("placement:\n  x: &x [0.45, 0.75]\n  jig_x: [0.59, 0.6]\n  y: *x\n")
+    line = refused(ccb("station", "--scenario", str(path), "--duration", "0.01"))
+    assert "malformed" in line and "aliases (*name) are not allowed" in line
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("furniture: [" + ", ".join(laughs(9)) + "]\n", "aliases (*name) are not allowed"),
+        ("seed: 1\nseed: 2\n", "duplicate key 'seed'"),
+        ("plant_config: {time_step: 0.01, time_step: 0.02}\n", "duplicate key 'time_step'"),
+        ("seed: " + "[" * 50000 + "\n", "nested too deeply"),
+        ("seed: 1\n" + "#" * (1 << 20) + "\n", "larger than 1 MiB"),
+    ],
+)
+def test_scenario_yaml_is_read_by_load_yaml_first(text, message):
+    with pytest.raises(ScenarioError, match=re.escape(message)):
+        load_scenario(data=text)
+
+
+def test_a_deeply_nested_scenario_file_is_one_sentence(tmp_path):
+    path = tmp_path / "scenario.yaml"
+    path.write_text("placement: {x: " + "[" * 50000 + "\n")
+    assert "nested too deeply" in refused(ccb("station", "--scenario", str(path)))
+
+
+def test_a_furniture_yaml_with_aliases_is_a_model_error(tmp_path, monkeypatch):
+    (tmp_path / "furniture").mkdir()
+    (tmp_path / "furniture" / "table.yaml").write_text(
+        anchors(7) + "name: table\nsdf: package://ccb/furniture/table.sdf\nparts: *g\n"
+    )
+    monkeypatch.setattr(furniture_module, "package_map_dir", lambda: tmp_path)
+    furniture_module.load_furniture.cache_clear()
+    try:
+        with pytest.raises(ModelError, match=r"aliases \(\*name\) are not allowed"):
+            furniture_module.load_furniture("table")
+    finally:
+        monkeypatch.undo()
+        furniture_module.load_furniture.cache_clear()
+
+
+# ---- 2. every Scenario field is checked for type and range ---------------------------------
+
+
+def sap(**fields) -> MultibodyPlantConfig:
+    return MultibodyPlantConfig(discrete_contact_approximation="sap", **fields)
+
+
+@pytest.mark.parametrize(
+    ("fields", "message"),
+    [
+        ({"arm_kp": "400"}, "arm_kp must be positive"),
+        ({"gripper_kd": math.nan}, "gripper_kd must be positive"),
+        ({"arm_kd": math.inf}, "arm_kd must be positive"),
+        ({"arm_kp": True}, "arm_kp must be positive"),
+        ({"seed": True}, "seed must be a non-negative integer"),
+        ({"seed": 1.0}, "seed must be a non-negative integer"),
+        ({"seed": 10**5000}, "seed must be below 2\\*\\*64"),
+        ({"furniture": ["table"]}, "unknown furniture"),
+        ({"plant_config": {"time_step": "0.05"}}, "plant_config must be a MultibodyPlantConfig"),
+        ({"plant_config": sap(time_step=1e-9)}, r"time step must be in \[5e-05, 0.05\] s"),
+        ({"plant_config": sap(time_step=0.1)}, r"time step must be in \[5e-05, 0.05\] s"),
+        ({"plant_config": sap(time_step=math.inf)}, "time step must be positive"),
+        ({"plant_config": sap(stiction_tolerance=-1.0)}, "stiction_tolerance must be positive"),
+        ({"plant_config": sap(penetration_allowance=math.nan)}, "penetration_allowance"),
+        ({"plant_config": sap(sap_near_rigid_threshold=-1.0)}, "sap_near_rigid_threshold"),
+        ({"plant_config": sap(contact_model="rubber")}, "contact_model must be one of"),
+        ({"plant_config": sap(contact_surface_representation="x")}, "contact_surface_repr"),
+        ({"work_table_x": math.nan}, "work_table_x must be"),
+        ({"work_table_height": math.inf}, "work_table_height must be positive"),
+        ({"placement": None}, "placement must be a Placement"),
+        ({"placement": Placement(reach_center=[math.nan, 0.0])}, "reach_center must be"),
+        ({"placement": Placement(reach_center=[0.0])}, "reach_center must be"),
+        ({"placement": Placement(reach_radius=math.nan)}, "reach_radius must be positive"),
+        ({"placement": Placement(x=[-math.inf, math.inf])}, r"placement.x must be \[low, high\]"),
+        ({"placement": Placement(y=[-1e308, 1e308])}, r"placement.y must be \[low, high\]"),
+        ({"placement": Placement(yaw=[0.0, "pi"])}, r"placement.yaw must be \[low, high\]"),
+        ({"placement": Placement(jig_yaw=[math.nan, 0.0])}, "placement.jig_yaw must be"),
+        ({"placement": Placement(jig_x=[0.6, 0.5])}, r"placement.jig_x must be \[low, high\]"),
+        ({"placement": Placement(clearance=math.nan)}, "clearance must be non-negative"),
+        ({"placement": Placement(max_tries=10**9)}, r"max_tries must be an integer in \[1, "),
+        ({"placement": Placement(max_tries=2.5)}, "max_tries must be an integer"),
+        ({"placement": Placement(max_tries=0)}, "max_tries must be an integer"),
+    ],
+)
+def test_every_scenario_field_is_validated(fields, message):
+    with pytest.raises(ScenarioError, match=message):
+        Scenario(**fields).validate()
+
+
+def test_an_unknown_override_is_refused_not_ignored():
+    with pytest.raises(ScenarioError, match="unknown scenario field.*time_step"):
+        load_scenario(time_step="0.05")
+
+
+def test_the_time_step_bounds_follow_the_controller_period():
+    from ccb.composer import DEFAULT_PERIOD
+
+    assert scenario_module.CONTROLLER_PERIOD == DEFAULT_PERIOD
+    Scenario(plant_config=sap(time_step=DEFAULT_PERIOD)).validate()
+    Scenario(plant_config=sap(time_step=DEFAULT_PERIOD / 1000)).validate()
+    assert load_scenario(data='plant_config: {time_step: "0.01"}').plant_config.time_step == 0.01
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        # ran forever: 2 s of holding still in 2e9 plant steps
+        ("plant_config: {time_step: 1.0e-9}\n", "time step must be in [5e-05, 0.05] s"),
+        # silently disabled the reach check
+        ("placement: {reach_center: [.nan, 0.0]}\n", "reach_center must be [x, y], finite"),
+        # OverflowError traceback from the sampler
+        ("placement: {x: [-.inf, .inf]}\n", "placement.x must be [low, high], finite"),
+        # Drake aborted the process (SIGABRT, a core dump)
+        ("plant_config: {stiction_tolerance: -1.0}\n", "stiction_tolerance must be positive"),
+        # an impossible placement with a huge budget: 20 draws of 1e9 tries
+        (
+            "placement: {max_tries: 1000000000, reach_center: [5.0, 5.0], reach_radius: 0.01}\n",
+            "max_tries must be an integer in [1, 10000]",
+        ),
+    ],
+)
+def test_a_hostile_scenario_file_is_refused_at_once(tmp_path, text, message):
+    path = tmp_path / "scenario.yaml"
+    path.write_text(text)
+    started = time.perf_counter()
+    line = refused(ccb("station", "--scenario", str(path), "--duration", "0.01", timeout=45))
+    assert message in line
+    assert time.perf_counter() - started < 30
+
+
+# ---- 3. CCB_CACHE_DIR and the output encoding ------------------------------------------------
+
+
+def test_a_relative_cache_dir_is_refused_and_leaves_nothing_behind(tmp_path):
+    env = {**os.environ, "CCB_CACHE_DIR": "relative-cache"}
+    for _ in range(2):  # the old code's broken cache broke every later run too
+        line = refused(ccb("station", "--duration", "0.01", env=env, cwd=tmp_path))
+        assert "CCB_CACHE_DIR must be an absolute path, not 'relative-cache'" in line
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_cache_dir_that_is_a_file_is_one_sentence(tmp_path):
+    (tmp_path / "file").write_text("not a directory\n")
+    env = {**os.environ, "CCB_CACHE_DIR": str(tmp_path / "file")}
+    line = refused(ccb("station", "--duration", "0.01", env=env))
+    assert "cannot write the Baxter model cache" in line and "Not a directory" in line
+
+
+def test_a_cache_dir_that_is_not_utf8_is_refused(tmp_path):
+    env = os.environb.copy()
+    env[b"CCB_CACHE_DIR"] = os.fsencode(tmp_path) + b"/\xff-cache"
+    line = refused(ccb("station", "--duration", "0.01", env=env))
+    assert "CCB_CACHE_DIR is not UTF-8 text" in line
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_an_ascii_only_stdout_does_not_crash_the_cli():
+    env = {**os.environ, "PYTHONIOENCODING": "ascii"}
+    out = ccb("plan", "table", env=env)
+    assert out.returncode == 0, out.stderr.decode(errors="replace")[-2000:]
+    assert b"Traceback" not in out.stderr
+    assert b"\\u2192" in out.stdout  # the arrow of a connection, escaped, not a crash
+
+
+# ---- 4. the mesh cache: content hashes, rebuilt when broken ---------------------------------
+
+
+def cache_env(root: Path) -> dict:
+    return {**os.environ, "CCB_CACHE_DIR": str(root)}
+
+
+def manifest_of(root: Path) -> tuple[Path, dict]:
+    (target,) = (p for p in root.iterdir() if p.name.startswith("baxter-"))
+    return target, json.loads((target / "manifest.json").read_text())
+
+
+def sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_a_mesh_corrupted_in_place_is_rebuilt_in_a_cache_dir_with_odd_characters(tmp_path):
+    # '&' and '"' broke the URDF's XML (a traceback); the mesh paths are now relative to it.
+    root = tmp_path / 'odd & "quoted" café'
+    out = ccb("station", "--duration", "0.01", env=cache_env(root), timeout=180)
+    assert out.returncode == 0, out.stderr.decode(errors="replace")[-2000:]
+    target, _ = manifest_of(root)
+    mesh = target / "meshes" / "torso" / "base_link.obj"
+    good = mesh.read_bytes()
+    corrupt = good.translate(bytes.maketrans(b"0123456789", b"7777777777"))  # same size
+    assert len(corrupt) == len(good) and corrupt != good
+    mesh.write_bytes(corrupt)
+    out = ccb("station", "--duration", "0.01", env=cache_env(root), timeout=180)
+    assert out.returncode == 0, out.stderr.decode(errors="replace")[-2000:]
+    assert mesh.read_bytes() == good  # rebuilt, not silently used
+    _, manifest = manifest_of(root)
+    assert manifest["files"]["meshes/torso/base_link.obj"] == sha256(mesh)
+    assert sorted(p.name for p in root.iterdir()) == [target.name]  # no .tmp- or .stale-
+
+
+@pytest.fixture(scope="module")
+def built_cache(tmp_path_factory) -> Path:
+    """A cache of its own, converted once (in a process of its own) for the manifest tests."""
+    root = tmp_path_factory.mktemp("cache")
+    code = "from ccb.models.baxter import baxter_model; baxter_model()"
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=cache_env(root), capture_output=True, timeout=180
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    return root
+
+
+@pytest.mark.parametrize(
+    "damage",
+    [
+        lambda m: {**m, "base_height": "high"},  # was a TypeError deep in Drake
+        lambda m: {**m, "effort_limits": {}},  # was a KeyError in add_baxter
+        lambda m: "[1, 2",  # truncated JSON
+    ],
+    ids=["base_height", "effort_limits", "truncated"],
+)
+def test_a_malformed_manifest_is_rebuilt(built_cache, monkeypatch, damage):
+    target, manifest = manifest_of(built_cache)
+    damaged = damage(manifest)
+    (target / "manifest.json").write_text(
+        damaged if isinstance(damaged, str) else json.dumps(damaged)
+    )
+    monkeypatch.setenv("CCB_CACHE_DIR", str(built_cache))
+    baxter.baxter_model.cache_clear()
+    try:
+        model = baxter.baxter_model()
+    finally:
+        baxter.baxter_model.cache_clear()
+    assert manifest_of(built_cache)[1] == manifest
+    assert isinstance(model.base_height, float) and len(model.effort_limits) == 14
+
+
+def test_an_endless_goal_scene_is_refused_at_its_bound(tmp_path):
+    """/dev/zero reports a size of 0 and never ends: the reader stops past 1 MiB."""
+    if not Path("/dev/zero").exists():
+        pytest.skip("no /dev/zero here")
+    done = subprocess.run(
+        [sys.executable, "-m", "ccb.cli", "plan", "table", "--goal-scene", "/dev/zero"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert done.returncode == 2
+    assert done.stderr == "ccb: error: The goal scene '/dev/zero' is larger than 1 MiB.\n"
