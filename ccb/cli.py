@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-from ccb.errors import CcbError
+from ccb.errors import CcbError, short
 from ccb.estimators import MAX_SEED, MAX_STEPS, MAX_WALKOUTS, MAX_WORKERS, checkpoint_path
 from ccb.io import atomic_write_json, check_outputs, lock_path
 from ccb.malloc import reexec_tuned
@@ -355,22 +355,26 @@ def _trials_path(args) -> Path:
     return args.json.with_name(args.json.name + ".trials.jsonl")
 
 
-def _outputs(args) -> dict[str, Path | None]:
-    """Every file the verb will write, by the flag that names it, so that all are checked
-    (`ccb.io.check_outputs`) before any work starts."""
+def _check_files(args) -> None:
+    """Every file the verb will write, by the flag that names it, checked before any work
+    starts (`ccb.io.check_outputs`), also against the files it reads."""
     outputs: dict[str, Path | None] = {}
     if getattr(args, "out", None) is not None:
+        if args.out.exists() and not args.out.is_file():
+            raise CcbError(
+                f"--out {args.out} must be a regular file: its checkpoint goes beside it."
+            )
         checkpoint = checkpoint_path(args.out)
         outputs |= {"--out": args.out, "the checkpoint": checkpoint}
         outputs["the checkpoint's lock"] = lock_path(checkpoint)
     if args.verb == "assemble":
         trials = _trials_path(args)
         outputs |= {"the trials file": trials, "the trials file's lock": lock_path(trials)}
-    return {
-        **outputs,
-        "--json": getattr(args, "json", None),
-        "--record": getattr(args, "record", None),
-    }
+    outputs |= {"--json": getattr(args, "json", None), "--record": getattr(args, "record", None)}
+    inputs = {f"--estimates {p}": p for p in getattr(args, "estimates", [])}
+    for flag in ("scenario", "goal_scene"):
+        inputs[f"--{flag.replace('_', '-')}"] = getattr(args, flag, None)
+    check_outputs(outputs, CcbError, inputs)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -394,7 +398,7 @@ def main(argv: list[str] | None = None) -> int:
             stream.reconfigure(errors="backslashreplace")
     try:
         args = build_parser().parse_args(argv)
-        check_outputs(_outputs(args), CcbError)
+        _check_files(args)
         started = time.perf_counter()
         report = args.run(args)
         if getattr(args, "json", None) and report is not None:
@@ -418,7 +422,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     except OSError as e:  # a file the user named cannot be read or written (--record PATH)
         where = f" {e.filename}" if e.filename else ""
-        print(f"ccb: error: cannot access{where}: {e.strerror or e}", file=sys.stderr)
+        print(f"ccb: error: {short(f'cannot access{where}: {e.strerror or e}')}", file=sys.stderr)
         return EXIT_BAD_INPUT
 
 

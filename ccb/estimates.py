@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any
 from ccb import __version__
 from ccb.composition import Composition
 from ccb.errors import CcbError, EstimatesError
-from ccb.io import atomic_write_text
+from ccb.io import atomic_write_text, read_bounded
 from ccb.stats import Outcome, eq1_score, mean_interval, wilson_interval
 
 if TYPE_CHECKING:
@@ -40,6 +40,7 @@ if TYPE_CHECKING:
 _EPS = 1e-9  # slack for float round-off in consistency checks
 METHODS = ("walkout", "pointwise", "online")  # how a table's walkouts were made
 FIDELITIES = ("dynamic", "kinematic")
+MAX_TABLE_BYTES = 16 << 20  # [bytes] a table is a few KB
 ROBOT = "baxter/right"  # the robot and arm the walkouts ran on; tables before it were all this
 _PHI = ("phi_start", "phi_end")
 
@@ -102,7 +103,9 @@ class WalkoutResult:
 
     @classmethod
     def from_dict(cls, data: Any) -> WalkoutResult:
-        """Inverse of :meth:`to_dict`; EstimatesError on missing, unknown or mistyped keys."""
+        """Inverse of :meth:`to_dict`; EstimatesError on missing, unknown or mistyped keys, and
+        on values no walkout has: a negative φ, update count or time, or an error text on a
+        walkout that did not fail."""
         _keys(data, "a walkout result", [f.name for f in fields(cls)], optional=("error",))
         for key in ("index", "seed", "updates"):
             _int(data[key], f"walkout '{key}'")
@@ -111,6 +114,10 @@ class WalkoutResult:
         if data.get("error") is not None:
             _text(data["error"], "walkout 'error'")
         phi = {k: math.nan if data[k] is None else _num(data[k], k) for k in _PHI}
+        if any(v < 0 for v in phi.values()) or data["updates"] < 0 or data["seconds"] < 0:
+            raise EstimatesError("a walkout's φ, updates and seconds must be >= 0.")
+        if data.get("error") is not None and data["outcome"] != Outcome.FAILED.value:
+            raise EstimatesError("only a failed walkout carries an error.")
         return cls(**{**data, **phi, "seconds": _num(data["seconds"], "seconds")})
 
 
@@ -273,8 +280,8 @@ class EstimateTable:
                 )
         for key in ("steps", "seed", "walkouts_per_composition"):
             _int(getattr(self, key), f"the table's '{key}'")
-        if self.steps < 1 or self.walkouts_per_composition < 0:
-            raise EstimatesError("the table's 'steps' must be >= 1 and its walkouts >= 0.")
+        if self.steps < 1 or self.seed < 0:
+            raise EstimatesError("the table's 'steps' must be >= 1 and its 'seed' >= 0.")
         dt = self.time_step
         if dt is not None and not (
             isinstance(dt, int | float) and not isinstance(dt, bool) and 0 < dt < math.inf
@@ -283,6 +290,11 @@ class EstimateTable:
         _major_minor(self.version)
         if not self.estimates or not all(isinstance(e, Estimate) for e in self.estimates):
             raise EstimatesError(f"the table for '{self.action}' needs at least one Estimate.")
+        if self.walkouts_per_composition != max(e.n for e in self.estimates):
+            raise EstimatesError(
+                f"the table's walkouts_per_composition {self.walkouts_per_composition} is not "
+                f"its largest n, {max(e.n for e in self.estimates)}."
+            )
         labels = Counter(e.label for e in self.estimates)
         if max(labels.values()) > 1:
             raise EstimatesError(f"the table repeats composition '{labels.most_common(1)[0][0]}'.")
@@ -383,7 +395,7 @@ class EstimateTable:
         exactly the action space the basis gives the table's action."""
         path = Path(path)
         try:
-            data = json.loads(path.read_text("utf-8"))
+            data = json.loads(read_bounded(path, MAX_TABLE_BYTES).decode("utf-8"))
         except FileNotFoundError:
             raise EstimatesError(f"estimates file {path} does not exist.") from None
         except json.JSONDecodeError as e:
@@ -394,7 +406,8 @@ class EstimateTable:
         except RecursionError:
             raise EstimatesError(f"estimates file {path} is nested too deeply.") from None
         except (OSError, UnicodeDecodeError) as e:
-            raise EstimatesError(f"estimates file {path} cannot be read: {e}.") from None
+            why = e.strerror if isinstance(e, OSError) and e.strerror else type(e).__name__
+            raise EstimatesError(f"estimates file {path} cannot be read: {why}.") from None
         if isinstance(data, dict) and isinstance(data.get("version"), str):
             try:
                 written = _major_minor(data["version"])

@@ -186,12 +186,15 @@ def open_checkpoint(
         except EstimatesError as e:
             raise EstimatesError(f"the walkout checkpoint {path}: line {line}: {e}") from None
         key = (r.composition_label, r.index)
+        steps = (header.get("config") or {}).get("steps")
         if r.composition_label not in labels or not 0 <= r.index < header["n"]:
             problem = f"walkout {r.index} of '{r.composition_label}' is not one of this run's"
         elif r.seed != walkout_seed(header["seed"], *key):
             problem = f"walkout {r.index} of '{r.composition_label}' has another run's seed"
         elif key in seen:
             problem = f"walkout {r.index} of '{r.composition_label}' appears twice"
+        elif isinstance(steps, int) and r.updates > steps:
+            problem = f"walkout {r.index} of '{r.composition_label}' ran over T = {steps} updates"
         else:
             seen.add(key)
             return

@@ -21,16 +21,16 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     """Write `text` to `path` so that a reader sees the old file or the new, never half.
 
     A regular file (or none) is replaced by a temporary file beside it, fsynced and renamed
-    over it. A symlink is followed: its target is replaced and the link kept. A special file
-    (``/dev/stdout``, a pipe, a terminal) is written through, never replaced by a plain file.
-    A directory is refused (IsADirectoryError).
+    over it. A symlink is followed: its target is replaced and the link kept. A device, a
+    pipe or a file descriptor's name (``/dev/stdout``, even redirected to a file) is written
+    through (appended), never replaced. A directory is refused (IsADirectoryError).
     """
     path = Path(path)
     kind = _kind(path)
     if kind == "directory":
         raise IsADirectoryError(errno.EISDIR, os.strerror(errno.EISDIR), str(path))
     if kind == "special":  # appended: /dev/stdout redirected to a file keeps what came before
-        with open(path, "a", encoding="utf-8") as f:
+        with open(path, "a", encoding="utf-8", errors="backslashreplace") as f:
             f.write(text)
         return path
     target = Path(os.path.realpath(path))  # a symlink's target, even a dangling one
@@ -41,7 +41,7 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
         raise not_a_dir from None
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
+        with os.fdopen(fd, "w", encoding="utf-8", errors="backslashreplace") as f:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
@@ -55,51 +55,79 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     return path
 
 
+_DESCRIPTORS = ("/dev/stdout", "/dev/stderr", "/dev/fd/", "/proc/self/fd/")
+
+
 def _kind(path: Path) -> str:
-    """'missing', 'file', 'directory' or 'special' (a device, pipe or socket), through links.
-    Whatever exists under /dev or /proc is special: ``/dev/stdout`` is a link to the file
-    descriptor, which is written to, even when it is a redirected regular file."""
+    """'missing', 'file', 'directory' or 'special', through links. Special: a device, pipe
+    or socket, and a file descriptor's name (``/dev/stdout``), which is written through
+    even when it is a regular file (a redirect) lest the rename swap the shell's file."""
     try:
         mode = os.stat(path).st_mode
-        if os.path.abspath(path).startswith(("/dev/", "/proc/")) and not stat.S_ISDIR(mode):
-            return "special"
-    except FileNotFoundError:
-        return "missing"
-    except NotADirectoryError:  # an ancestor is a file; writing will say so
+    except (FileNotFoundError, NotADirectoryError):  # writing will say which
         return "missing"
     if stat.S_ISDIR(mode):
         return "directory"
-    return "file" if stat.S_ISREG(mode) else "special"
+    if not stat.S_ISREG(mode) or os.path.abspath(path).startswith(_DESCRIPTORS):
+        return "special"
+    return "file"
 
 
-def check_outputs(outputs: dict[str, str | Path | None], error: type[Exception]) -> None:
+def check_outputs(
+    outputs: dict[str, str | Path | None],
+    error: type[Exception],
+    inputs: dict[str, str | Path | None] | None = None,
+) -> None:
     """Refuse, before any work starts, outputs that would fail or lose data at its end.
 
-    `outputs` maps a name for messages (``--json``, ``the checkpoint``) to a path, or None
-    when not given. Each must be non-empty, not a directory, and writable: a file is
-    probed by opening it to append (nothing is written), a missing one by creating its
-    directory and a temporary file there. No two may be one file (through links and ``..``);
-    special files (``/dev/stdout``) are written through, and two of them may coincide.
+    `outputs` and `inputs` map a name for messages (``--json``, ``the checkpoint``) to a
+    path, or None when not given. Each output must be UTF-8 text, non-empty, not a directory
+    nor a mount point, and writable: a regular file is probed by opening it to append
+    (nothing is written) and by a temporary file beside it (for the atomic rename); a
+    missing one by a temporary file in its nearest existing directory (none is created). No
+    two outputs, and no output and input, may be one file (by path through links and
+    ``..``, and by inode); two names of one special file (``/dev/stdout``) are allowed.
     """
-    seen: dict[str, str] = {}
+    seen: dict[object, str] = {}
+    for name, path in (inputs or {}).items():
+        if path is not None:
+            for key in _identities(Path(path)):
+                seen.setdefault(key, name)
+    kept: dict[object, str] = {}
     for name, path in outputs.items():
         if path is None:
             continue
-        if not str(path).strip():
+        text = str(path)
+        if not text.strip():
             raise error(f"{name} is an empty path.")
-        path = Path(path)
-        kind = _kind(path)
-        if kind == "directory":
-            raise error(f"{name} {path} is a directory, not a file.")
-        if kind != "special":
-            key = os.path.realpath(path)
-            if key in seen:
-                raise error(f"{seen[key]} and {name} are one file ({path}): name two files.")
-            seen[key] = name
         try:
+            text.encode("utf-8")
+        except UnicodeEncodeError:
+            raise error(f"{name} is not UTF-8 text: {text.encode('utf-8', 'replace')!r}.") from None
+        path = Path(path)
+        try:
+            kind = _kind(path)
+            if kind == "directory":
+                raise error(f"{name} {path} is a directory, not a file.")
+            if kind != "special":
+                for key in _identities(path):
+                    if key in seen or key in kept:
+                        other = seen.get(key) or kept[key]
+                        raise error(f"{other} and {name} are one file ({path}): name two files.")
+                    kept[key] = name
             _probe(path, kind)
         except OSError as e:
             raise error(f"cannot write {name} {path}: {e.strerror or e}.") from None
+
+
+def _identities(path: Path) -> list:
+    """What makes two names one file: the resolved path, and (dev, inode) if it exists."""
+    keys: list = []
+    with contextlib.suppress(OSError, ValueError):
+        keys.append(os.path.realpath(path))
+        st = os.stat(path)
+        keys.append((st.st_dev, st.st_ino))
+    return keys
 
 
 def _probe(path: Path, kind: str) -> None:
@@ -107,22 +135,39 @@ def _probe(path: Path, kind: str) -> None:
         if not os.access(path, os.W_OK):
             raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(path))
         return
-    if kind == "file":
-        with open(path, "a"):
-            return
     target = Path(os.path.realpath(path))
-    try:
-        target.parent.mkdir(parents=True, exist_ok=True)
-    except FileExistsError:
-        raise NotADirectoryError(errno.ENOTDIR, os.strerror(errno.ENOTDIR), str(path)) from None
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".probe", dir=target.parent)
+    if kind == "file":
+        if os.stat(target).st_dev != os.stat(target.parent).st_dev:  # a bind mount: no rename
+            raise OSError(errno.EBUSY, "a mount point cannot be replaced", str(path))
+        with open(target, "a"):
+            pass
+    directory = target.parent
+    while not directory.exists():  # the nearest existing ancestor, which writing will fill
+        directory = directory.parent
+    if not directory.is_dir():
+        raise NotADirectoryError(errno.ENOTDIR, os.strerror(errno.ENOTDIR), str(directory))
+    fd, tmp = tempfile.mkstemp(prefix=".ccb-probe.", suffix=".tmp", dir=directory)
     os.close(fd)
     os.unlink(tmp)
+
+
+def read_bounded(path: str | Path, limit: int) -> bytes:
+    """The bytes of the file at `path`, OSError(EFBIG) past `limit` bytes: read one byte
+    beyond the bound, since /dev/zero and pipes report a size of 0."""
+    with open(path, "rb") as f:
+        data = f.read(limit + 1)
+    if len(data) > limit:
+        raise OSError(errno.EFBIG, f"larger than {limit >> 20} MiB", str(path))
+    return data
 
 
 def atomic_write_json(path: str | Path, data) -> Path:
     """Write `data` as indented JSON, atomically."""
     return atomic_write_text(path, json.dumps(data, indent=2, ensure_ascii=False) + "\n")
+
+
+def _no_constant(name: str):
+    raise ValueError(f"{name} is not JSON")  # NaN and Infinity: ccb never writes them
 
 
 def read_records(path: str | Path, error: type[Exception], what: str, header=None):
@@ -144,8 +189,8 @@ def read_records(path: str | Path, error: type[Exception], what: str, header=Non
         if not line.strip():
             continue
         try:
-            record = json.loads(line)
-        except (json.JSONDecodeError, RecursionError):  # RecursionError: nested too deeply
+            record = json.loads(line, parse_constant=_no_constant)
+        except (json.JSONDecodeError, RecursionError, ValueError):  # too deep, NaN
             record = None
         if not isinstance(record, dict):
             raise error(f"the {what} {path}: line {number} is corrupt")
@@ -206,12 +251,8 @@ def load_yaml(source: str | Path, error: type[Exception], what: str):
     and nesting too deep for the parser.
     """
     if isinstance(source, Path):
-        try:  # read at most one byte past the bound: /dev/zero reports a size of 0
-            with open(source, "rb") as f:
-                data = f.read(MAX_YAML_BYTES + 1)
-            if len(data) > MAX_YAML_BYTES:
-                raise error(f"{what} is larger than {MAX_YAML_BYTES >> 20} MiB.")
-            text = data.decode("utf-8")
+        try:
+            text = read_bounded(source, MAX_YAML_BYTES).decode("utf-8")
         except (OSError, UnicodeDecodeError) as e:
             why = e.strerror if isinstance(e, OSError) and e.strerror else type(e).__name__
             raise error(f"cannot read {what}: {why}.") from None
@@ -235,8 +276,9 @@ def load_yaml(source: str | Path, error: type[Exception], what: str):
 
 
 def lock_path(path: str | Path) -> Path:
-    """The lock file of the run log at `path`: ``<path>.lock``."""
-    path = Path(path)
+    """The lock file of the run log at `path`: ``<path>.lock`` beside the file the name
+    resolves to, so that two names of one log (a symlink) share one lock."""
+    path = Path(os.path.realpath(path))
     return path.with_name(path.name + ".lock")
 
 
@@ -303,7 +345,7 @@ class RunLog:
                     if f.read(1) != b"\n":
                         f.seek(0)
                         f.truncate(f.read().rfind(b"\n") + 1)
-                f.write(line.encode() + b"\n")
+                f.write(line.encode("utf-8", "backslashreplace") + b"\n")
                 f.flush()
                 os.fsync(f.fileno())
         except OSError as e:
@@ -323,9 +365,18 @@ class RunLog:
         for _ in range(10):  # the holder may remove the file between our open and flock
             try:
                 lock.parent.mkdir(parents=True, exist_ok=True)
-                fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+                # never through a link, and never a file with other names: it is truncated
+                fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
             except OSError as e:
-                raise self.error(f"cannot lock the {self.what} {lock}: {e.strerror or e}.") from e
+                why = "it is a symbolic link" if e.errno == errno.ELOOP else e.strerror or e
+                raise self.error(f"cannot lock the {self.what} with {lock}: {why}.") from None
+            st = os.fstat(fd)
+            if not stat.S_ISREG(st.st_mode) or st.st_nlink != 1:
+                os.close(fd)
+                raise self.error(
+                    f"cannot lock the {self.what} with {lock}: it is not a plain file of its "
+                    f"own; remove it."
+                )
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError:
@@ -336,17 +387,17 @@ class RunLog:
                     f"write elsewhere."
                 ) from None
             try:
-                same = os.fstat(fd).st_ino == os.stat(lock).st_ino
+                same = st.st_ino == os.stat(lock).st_ino
             except FileNotFoundError:
                 same = False
             if same:
                 command = " ".join(sys.argv[:4]) if sys.argv else "python"
                 os.ftruncate(fd, 0)
-                os.write(fd, f"process {os.getpid()} ({command})\n".encode())
+                os.write(fd, f"process {os.getpid()} ({command})\n".encode(errors="replace"))
                 self._lock = fd
                 return
             os.close(fd)  # we locked a file its holder had just removed: take the new one
-        raise self.error(f"cannot lock the {self.what} {lock}: it keeps changing.")
+        raise self.error(f"cannot lock the {self.what} with {lock}: it keeps changing.")
 
     def _resumed(self, check) -> list[dict]:
         found, records = read_records(

@@ -186,7 +186,8 @@ def _fingerprint(table) -> str:
 
 
 def _trial_check(path: Path, seeds: list[int]):
-    """A resumed trials file's check of each trial: one of this run's seeds, once."""
+    """A resumed trials file's check of each trial: one of this run's seeds, once, with
+    every field the summary reads of the right type (`_trial_problem`)."""
     wanted, seen = set(seeds), set()
 
     def check(trial: dict, line: int) -> None:
@@ -196,6 +197,39 @@ def _trial_check(path: Path, seeds: list[int]):
                 "appears twice" if isinstance(s, int) and s in seen else "is not one of this run's"
             )
             raise ExecutionError(f"the trials file {path}: line {line}: trial seed {s!r} {why}")
+        if (problem := _trial_problem(trial)) is not None:
+            raise ExecutionError(f"the trials file {path}: line {line}: trial seed {s} {problem}")
         seen.add(s)
 
     return check
+
+
+def _trial_problem(trial: dict) -> str | None:
+    """What is wrong with a trial row read back, or None: its outcome, times [s] and connects
+    (each attempt's success, the p̂ chosen) are what the summary and the CLI read."""
+
+    def time_s(x) -> bool:
+        return isinstance(x, int | float) and not isinstance(x, bool) and 0 <= x < math.inf
+
+    if not isinstance(trial.get("success"), bool):
+        return "has no boolean 'success'"
+    if not isinstance(trial.get("failure"), str | None):
+        return "has a 'failure' that is not text"
+    for key in ("planning_s", "selection_s", "execution_s", "sim_s"):
+        if not time_s(trial.get(key)):
+            return f"has no time '{key}' >= 0 s"
+    connects = trial.get("connects")
+    if not isinstance(connects, list):
+        return "has no list of 'connects'"
+    for c in connects:
+        if not (isinstance(c, dict) and isinstance(c.get("action"), str)):
+            return "has a connect without its 'action'"
+        p_hat = c.get("p_hat")
+        if p_hat is not None and not (time_s(p_hat) and p_hat <= 1):
+            return f"has a p̂ outside [0, 1] ({p_hat!r})"
+        attempts = c.get("attempts")
+        if not isinstance(attempts, list) or not all(
+            isinstance(a, dict) and isinstance(a.get("success"), bool) for a in attempts
+        ):
+            return "has a connect whose attempts lack a boolean 'success'"
+    return None

@@ -79,6 +79,8 @@ def first(**changes):
         (lambda d: {**d, "robot": "panda/arm"}, "made on robot 'panda/arm', not 'baxter/right'"),
         (lambda d: {**d, "action": "glue"}, "not a connect action of the basis"),
         (lambda d: {**d, "basis_hash": "0" * 64}, "another basis"),
+        (lambda d: {**d, "walkouts_per_composition": 0}, "is not its largest n, 500"),
+        (lambda d: {**d, "seed": -1}, "'seed' >= 0"),
     ],
 )
 def test_every_load_checks_the_table_against_its_action_and_robot(tmp_path, make, message):
@@ -114,3 +116,8 @@ def test_load_estimates_refuses_a_string_for_a_list(args, message):
         load_estimates(default_basis(), *args)
     with pytest.raises(EstimatesError, match="needs a CausalControlBasis"):
         load_estimates("basis", ["insert"])
+
+
+def test_an_endless_estimates_file_is_refused_at_its_bound():
+    with pytest.raises(EstimatesError, match="larger than 16 MiB"):
+        EstimateTable.load("/dev/zero")

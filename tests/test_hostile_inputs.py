@@ -372,4 +372,4 @@ def test_an_endless_goal_scene_is_refused_at_its_bound(tmp_path):
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert done.returncode == 2
-    assert done.stderr == "ccb: error: The goal scene '/dev/zero' is larger than 1 MiB.\n"
+    assert done.stderr.startswith("ccb: error: ") and "larger than 1 MiB" in done.stderr

@@ -12,9 +12,11 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 
+import ccb as ccb_module
 from ccb.errors import CcbError
 from ccb.io import atomic_write_text, check_outputs
 
@@ -119,3 +121,80 @@ def test_an_estimate_with_a_good_out_and_json_writes_both(tmp_path):
                "--json", "s.json", cwd=tmp_path)  # fmt: skip
     assert done.returncode == 0, done.stderr
     assert {p.name for p in tmp_path.iterdir()} == {"t.json", "t.json.ckpt.jsonl", "s.json"}
+
+
+# ---- what a hostile review found -----------------------------------------------------------
+
+
+def test_a_regular_file_under_dev_is_replaced_not_appended(tmp_path):
+    """Only devices, pipes and descriptor names are written through, wherever files live."""
+    shm = Path("/dev/shm")
+    if not shm.is_dir():
+        pytest.skip("no /dev/shm here")
+    path = shm / f"ccb-test-{os.getpid()}.json"
+    try:
+        atomic_write_text(path, "one\n")
+        atomic_write_text(path, "two\n")
+        assert path.read_text() == "two\n"
+    finally:
+        path.unlink(missing_ok=True)
+
+
+def test_out_must_be_a_regular_file(tmp_path):
+    refused(ccb("estimate", "insert", "--out", "/dev/null", cwd=tmp_path), "must be a regular file")
+
+
+def test_an_output_that_is_an_input_is_refused(tmp_path):
+    table = tmp_path / "t.json"
+    table.write_text(
+        (Path(ccb_module.__file__).parent / "data" / "estimates_insert.json").read_text()
+    )
+    (tmp_path / "hard.json").hardlink_to(table)
+    for json_path in ("t.json", "./t.json", "hard.json"):
+        done = ccb("assemble", "swivel_chair", "--estimates", "t.json", "--json", json_path,
+                   cwd=tmp_path)  # fmt: skip
+        refused(done, "--estimates t.json and --json are one file")
+    scenario = tmp_path / "s.yaml"
+    scenario.write_text("seed: 1\n")
+    refused(ccb("station", "--scenario", "s.yaml", "--record", "s.yaml", cwd=tmp_path),
+            "--scenario and --record are one file")  # fmt: skip
+
+
+def test_hard_links_between_outputs_are_one_file(tmp_path):
+    (tmp_path / "a.json").write_text("{}")
+    (tmp_path / "b.json").hardlink_to(tmp_path / "a.json")
+    with pytest.raises(CcbError, match="are one file"):
+        check_outputs({"--out": tmp_path / "a.json", "--json": tmp_path / "b.json"}, CcbError)
+
+
+def test_long_names_and_link_loops_are_one_bounded_sentence(tmp_path):
+    (tmp_path / "loop").symlink_to(tmp_path / "loop")
+    line = refused(
+        ccb("plan", "table", "--json", "loop/x.json", cwd=tmp_path), "cannot write --json"
+    )
+    long = "/".join(["d" * 200] * 25) + "/x.json"
+    line = refused(ccb("plan", "table", "--json", long, cwd=tmp_path), "cannot write --json")
+    assert len(line) <= 320
+
+
+def test_a_non_utf8_output_name_is_one_sentence(tmp_path):
+    name = os.fsencode(tmp_path) + b"/\xff\xfe.json"
+    done = subprocess.run(
+        [sys.executable, "-m", "ccb.cli", "plan", "table", "--json", name],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    refused(done, "is not UTF-8 text")
+
+
+def test_an_unwritable_regular_file_is_found_before_the_work(tmp_path):
+    """As root every file passes os.access; a file in a directory where nothing can be
+    created (/proc/self) cannot be replaced atomically, and says so before any walkout."""
+    started = time.monotonic()
+    refused(ccb("estimate", "insert", *KINEMATIC, "--out", "t.json", "--json", "/proc/self/comm",
+                cwd=tmp_path), "cannot write --json")  # fmt: skip
+    assert time.monotonic() - started < 30 and not (tmp_path / "t.json").exists()
+
+
+def test_the_probe_creates_no_directory(tmp_path):
+    check_outputs({"a": tmp_path / "new" / "deeper" / "x.json"}, CcbError)
+    assert not (tmp_path / "new").exists()

@@ -175,9 +175,105 @@ def test_a_trial_that_is_not_this_runs_is_refused_on_resume(tmp_path):
     head = {"results": "ccb-assembly-trials/2", "seed": 0, "trials": 2}
     with RunLog(path, head, kind="results", error=ExecutionError, what="trials file") as log:
         log.open()
-        log.append({"seed": 1, "success": True})
-        log.append({"seed": 5, "success": True})
+        log.append(trial(1))
+        log.append(trial(5))
     log = RunLog(path, head, kind="results", error=ExecutionError, what="trials file")
     with pytest.raises(ExecutionError, match="line 3: trial seed 5 is not one of this run's"):
         log.open(resume=True, check=_trial_check(path, [0, 1]))
     assert not lock_path(path).exists()  # a refused open releases its lock
+
+
+def trial(seed: int, **changes) -> dict:
+    """A trial row with the fields a resume reads back."""
+    attempt = {"success": True, "composition": "pos ◁ rot"}
+    connect = {"action": "(insert column base)", "p_hat": 0.97, "attempts": [attempt]}
+    times = {"planning_s": 0.001, "selection_s": 1e-5, "execution_s": 9.0, "sim_s": 20.0}
+    return {"seed": seed, "success": True, "failure": None, "connects": [connect], **times,
+            **changes}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("changes", "problem"),
+    [
+        ({"connects": None}, "has no list of 'connects'"),
+        ({"success": "yes"}, "has no boolean 'success'"),
+        ({"planning_s": "fast"}, "has no time 'planning_s'"),
+        (
+            {"connects": [{"action": "(x)", "p_hat": None, "attempts": [{"success": None}]}]},
+            "attempts lack a boolean 'success'",
+        ),  # fmt: skip
+        ({"connects": [{"action": "(x)", "p_hat": 1.5, "attempts": []}]}, "p̂ outside"),
+    ],
+)
+def test_a_trial_of_this_run_with_a_broken_row_is_refused_on_resume(tmp_path, changes, problem):
+    from ccb.diagrams.trials import _trial_check
+
+    path = tmp_path / "t.jsonl"
+    head = {"results": "ccb-assembly-trials/2", "seed": 0, "trials": 1}
+    with RunLog(path, head, kind="results", error=ExecutionError, what="trials file") as log:
+        log.open()
+        log.append(trial(0, **changes))
+    with pytest.raises(ExecutionError, match=f"line 2: trial seed 0 .*{problem}"):
+        RunLog(path, head, kind="results", error=ExecutionError, what="trials file").open(
+            resume=True, check=_trial_check(path, [0])
+        )
+
+
+def test_nan_in_a_record_is_corruption(tmp_path):
+    path = tmp_path / "c.jsonl"
+    with open_checkpoint(path, header())[0] as log:
+        log.append(record(index=0))
+    path.write_text(path.read_text().replace('"phi_end": 0.0', '"phi_end": NaN'))
+    with pytest.raises(EstimatesError, match="line 2 is corrupt"):
+        open_checkpoint(path, header(), resume=True)
+
+
+@pytest.mark.parametrize(
+    ("changes", "problem"),
+    [
+        ({"updates": -3}, "must be >= 0"),
+        ({"phi_start": 1e308, "phi_end": -1e308}, "must be >= 0"),
+        ({"error": "boom"}, "only a failed walkout carries an error"),
+        ({"updates": 10**9}, "ran over T = 40 updates"),
+    ],
+)
+def test_impossible_walkout_values_are_refused(tmp_path, changes, problem):
+    path = tmp_path / "c.jsonl"
+    head = {**header(), "config": {"fidelity": "kinematic", "steps": 40}}
+    with open_checkpoint(path, head)[0] as log:
+        log.append(record(index=0, **changes))
+    with pytest.raises(EstimatesError, match=problem):
+        open_checkpoint(path, head, resume=True)
+
+
+# ---- the lock itself cannot be turned against the run ---------------------------------------
+
+
+def test_two_names_of_one_log_share_one_lock(tmp_path):
+    """A symlink to a checkpoint another run holds: the lock is beside the file itself."""
+    real, alias = tmp_path / "a.json.ckpt.jsonl", tmp_path / "b.json.ckpt.jsonl"
+    alias.symlink_to(real)
+    with open_checkpoint(real, header())[0]:
+        with pytest.raises(EstimatesError, match=f"is in use by process {os.getpid()}"):
+            open_checkpoint(alias, header(seed=1))
+
+
+def test_a_lock_that_is_a_link_is_refused_and_its_target_kept(tmp_path):
+    precious = tmp_path / "p.txt"
+    precious.write_text("precious\n")
+    lock = tmp_path / "c.jsonl.lock"
+    lock.symlink_to(precious)
+    with pytest.raises(EstimatesError, match="it is a symbolic link"):
+        open_checkpoint(tmp_path / "c.jsonl", header())
+    assert precious.read_text() == "precious\n" and lock.is_symlink()
+
+
+def test_a_lock_hard_linked_to_the_checkpoint_is_refused_and_the_checkpoint_kept(tmp_path):
+    path = tmp_path / "c.jsonl"
+    with open_checkpoint(path, header())[0] as log:
+        log.append(record(index=0))
+    kept = path.read_text()
+    os.link(path, lock_path(path))
+    with pytest.raises(EstimatesError, match="not a plain file of its own"):
+        open_checkpoint(path, header(), resume=True)
+    assert path.read_text() == kept
