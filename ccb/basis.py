@@ -129,6 +129,27 @@ class ControllerSpec:
                 f"the params of controller '{self.name}' must be plain numbers, text or lists."
             ) from e
         _set(self, tolerance=float(tol), params=dict(self.params))
+        _check_controller(self)
+
+
+def _check_controller(spec: ControllerSpec) -> None:
+    """Build a registered kind's controller once, so that a bad parameter (a zero or
+    negative tolerance, gain or step, a wrong type, an unknown name) fails when the basis
+    loads, naming the controller, and not as a fault in every walkout. A kind registered
+    later (a user's) is checked where its controllers are made."""
+    from ccb.controllers import CONTROLLER_KINDS, controller_from_spec
+    from ccb.errors import ControllerError
+
+    if "tolerance" in spec.params:
+        raise BasisError(
+            f"the params of controller '{spec.name}' repeat its tolerance; give it once, "
+            "outside the params."
+        )
+    if spec.kind in CONTROLLER_KINDS:
+        try:
+            controller_from_spec(spec)
+        except ControllerError as e:
+            raise BasisError(f"controller '{spec.name}' ({spec.kind}): {e}.") from None
 
 
 @dataclass(frozen=True)

@@ -24,23 +24,27 @@ and the controllers' steps in the same compiled call (``ccb.task_kernel.update``
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
 
 from ccb import nullspace_kernel, task_kernel
-from ccb.controllers import TaskStep
+from ccb.controllers import TaskStep, _array, _is_finite
 from ccb.errors import ControllerError
 from ccb.nullspace import (
     DEFAULT_DAMPING,
     DEFAULT_THRESHOLD,
+    FORMULAS,
     _levels,
     _NonFinite,
     _settings,
+    _vector,
     step_bounds,
 )
 
 DEFAULT_PERIOD = 0.05  # [s] controller update period (20 Hz)
+_F64 = np.dtype(np.float64)  # compared by identity on the hot path (a dtype == costs ~1 µs)
 
 
 @dataclass(frozen=True)
@@ -54,6 +58,24 @@ class ComposerSettings:
     min_step: float = 1e-7  # [rad] an applied step shorter than this is no step
     margin: float = 0.01  # [rad] kept from each position limit
     centering: float = 0.05  # gain of the joint-centring task; 0 turns it off
+
+    def __post_init__(self):
+        """Raise ControllerError on the first setting of the wrong type or out of range."""
+        if not (_is_finite(self.period) and self.period > 0):
+            raise ControllerError(f"the update period must be positive, not {self.period!r}")
+        if not (isinstance(self.formula, str) and self.formula in FORMULAS):
+            raise ControllerError(
+                f"unknown formula {self.formula!r}; use one of {', '.join(FORMULAS)}"
+            )
+        window = self.window
+        if isinstance(window, bool) or not isinstance(window, numbers.Integral) or window < 1:
+            raise ControllerError(f"the window must be a positive integer, not {window!r}")
+        if not (_is_finite(self.progress) and 0 <= self.progress < 1):
+            raise ControllerError(f"progress must be a fraction in [0, 1), not {self.progress!r}")
+        for name in ("min_step", "margin", "centering"):
+            value = getattr(self, name)
+            if not (_is_finite(value) and value >= 0):
+                raise ControllerError(f"{name} must be a number >= 0, not {value!r}")
 
 
 @dataclass
@@ -79,12 +101,22 @@ class Composer:
     """Composes prioritised TaskSteps into bounded joint steps for one arm."""
 
     def __init__(self, q_lo, q_hi, v_max, settings: ComposerSettings | None = None):
+        """Joint limits q_lo, q_hi [rad] (one each a joint) and velocity limits v_max [rad/s]
+        (one a joint, or one for all), finite; a ControllerError otherwise."""
+        if settings is not None and not isinstance(settings, ComposerSettings):
+            raise ControllerError(f"composer settings are ComposerSettings, not {settings!r}")
         self.settings = s = settings or ComposerSettings()
-        self.q_lo, self.q_hi = np.asarray(q_lo, float), np.asarray(q_hi, float)
-        self.v_max = np.asarray(v_max, float)
+        self.q_lo, self.q_hi = _vector(q_lo, "q_lo"), _vector(q_hi, "q_hi")
+        self.v_max = _array(v_max, "v_max")
+        n = len(self.q_lo)
+        if not 1 <= n == len(self.q_hi) or self.v_max.shape not in ((), (n,)):
+            raise ControllerError(
+                f"q_lo, q_hi and v_max need one entry a joint, got {self.q_lo.shape}, "
+                f"{self.q_hi.shape} and {self.v_max.shape}"
+            )
+        self._n, self._shape = n, (n,)
         self._mid = 0.5 * (self.q_lo + self.q_hi)
         self._half = 0.5 * (self.q_hi - self.q_lo)
-        n = len(self.q_lo)
         # The constant parts of step_bounds, checked once, and the centring gain, for the
         # kernel (same floating-point operations as step_bounds).
         step_bounds(self._mid, self.q_lo, self.q_hi, self.v_max, s.period, s.margin)
@@ -116,16 +148,35 @@ class Composer:
             *self._settings,
         )
 
+    def joints(self, q, what: str = "q") -> np.ndarray:
+        """`q` as a float vector of one entry a joint [rad] (NaN or infinity stays: a fault,
+        no step), or a ControllerError for any other shape or type."""
+        if type(q) is not np.ndarray or q.dtype is not _F64 or q.shape != self._shape:
+            q = _array(q, what)
+            if q.shape != self._shape:
+                raise ControllerError(
+                    f"{what} needs the arm's {self._n} joint angles [rad], not shape {q.shape}"
+                )
+        return q
+
+    @staticmethod
+    def _check_progress(progress) -> None:
+        if not isinstance(progress, Progress):
+            raise ControllerError(f"a composition's progress is a Progress, not {progress!r}")
+
     def _compose(self, steps: list[TaskStep], q: np.ndarray):
         """The SNS-composed step [rad] (``compose`` with ``step_bounds``), or None when a
         task or q is NaN or infinite."""
-        q = np.asarray(q, dtype=float)
         if not math.isfinite(q @ q):
             return None
         try:
             J, dx, rows = _levels([(t.J, t.dx) for t in steps])
         except _NonFinite:
             return None
+        if J.shape[1] != self._n:
+            raise ControllerError(
+                f"the tasks' Jacobians need the arm's {self._n} columns, not {J.shape[1]}"
+            )
         centre = self.settings.centering > 0  # the centring task J = I, appended by the kernel
         return nullspace_kernel.composer_step(q, self._limits, centre, J, dx, rows, *self._settings)
 
@@ -133,8 +184,15 @@ class Composer:
         """The joint step [rad] from the commanded q_cmd; updates `progress` in place.
 
         NaN or infinity never leaves: a non-finite q_cmd, task or composed step gives the
-        zero step, counted in ``progress.faults``, so the run ends on bad progress.
+        zero step, counted in ``progress.faults``, so the run ends on bad progress. Steps
+        that are not TaskSteps, or a q_cmd or Jacobian not of the arm's joints, are a
+        ControllerError.
         """
+        q_cmd = self.joints(q_cmd, "q_cmd")
+        self._check_progress(progress)
+        steps = list(steps)
+        if not steps or not all(isinstance(t, TaskStep) for t in steps):
+            raise ControllerError("a composer composes one TaskStep or more, in priority order")
         phi = float(sum(t.normalized for t in steps))
         met = all(t.met for t in steps)
         composed = None
@@ -146,6 +204,12 @@ class Composer:
         """The step to apply, given φ_a, whether every objective is met and the `composed`
         step [rad] (None or non-finite when its inputs were); updates `progress` in place.
         A met or already stuck run applies no step, whatever was composed."""
+        if type(progress) is not Progress:
+            self._check_progress(progress)
+        if composed is not None and (
+            type(composed) is not np.ndarray or composed.shape != self._shape
+        ):
+            raise ControllerError(f"a composed step is a vector of {self._n} angles or None")
         s = self.settings
         dq, dq2 = self._zero, 0.0  # dq2 = ‖dq‖² [rad²]
         if not met and not progress.bad_progress:
@@ -180,15 +244,29 @@ class CompiledUpdate:
 
     def __init__(self, composer: Composer, controllers, chain: tuple[np.ndarray, np.ndarray]):
         """`chain`: the arm's (fixed transforms, axes), as `ArmKinematics.chain`."""
+        if not isinstance(composer, Composer):
+            raise ControllerError(f"a compiled update needs a Composer, not {composer!r}")
         self._composer = composer
         self.controllers = tuple(controllers)
-        if not self.supports(self.controllers):
+        if not self.controllers or not self.supports(self.controllers):
             raise ControllerError("a compiled update needs controllers with a compiled task")
-        self._fixed, self._axes = chain
-        self._n = self._axes.shape[0]
+        try:
+            fixed, axes = (np.ascontiguousarray(a, dtype=float) for a in chain)
+        except (TypeError, ValueError):
+            raise ControllerError("a chain is a pair (fixed transforms, axes)") from None
+        n = composer._n
+        if fixed.shape != (n + 1, 4, 4) or axes.shape != (n, 3):
+            raise ControllerError(
+                f"a chain of the composer's {n} joints has {n + 1} fixed transforms (4x4) and "
+                f"{n} axes, not shapes {fixed.shape} and {axes.shape}"
+            )
+        self._fixed, self._axes = fixed, axes
+        self._n = n
         params = [c.kernel_params() for c in self.controllers]
         self._params = np.concatenate(params)
         self._param_at = np.cumsum([0] + [len(p) for p in params])
+        self._param_offsets = self._param_at.tolist()
+        self._checked = None  # the last tasks `_check_tasks` passed
         self._kinds = [c.kernel for c in self.controllers]
         s = composer.settings
         self._constants = (composer._limits, s.centering > 0, *composer._settings)
@@ -201,7 +279,12 @@ class CompiledUpdate:
     def pack(self, goals) -> tuple[np.ndarray, np.ndarray]:
         """Each controller's goal, in order (as its `step` takes it), packed for `update`:
         (the goals, the composition's layout; ``ccb.task_kernel``)."""
-        n = self._n
+        n, goals = self._n, list(goals)
+        if len(goals) != len(self.controllers):
+            raise ControllerError(
+                f"a compiled update of {len(self.controllers)} controller(s) needs as many "
+                f"goals, not {len(goals)}"
+            )
         packed = [c.packed_goal(g, n) for c, g in zip(self.controllers, goals, strict=True)]
         rows = [task_kernel.rows(kind, g, n) for kind, g in zip(self._kinds, packed, strict=True)]
         layout = [[len(packed)], self._kinds, np.cumsum([0] + rows)]
@@ -210,11 +293,53 @@ class CompiledUpdate:
 
     def update(self, q, q_cmd, X_EF: np.ndarray, tasks, progress: Progress):
         """(the joint step [rad], as `Composer.step`; each controller's φ̃); updates
-        `progress` in place."""
+        `progress` in place. q and q_cmd of another size, an X_EF that is not 4 x 4 or
+        `tasks` not from `pack` are a ControllerError (NaN in q is a fault, as in
+        `Composer.step`)."""
+        composer = self._composer
+        shape = composer._shape
+        # The checks cost ~1 µs of a ~35 µs update when the arguments are as a walkout's.
+        if not (type(q) is np.ndarray and q.dtype is _F64 and q.shape == shape):
+            q = composer.joints(q, "q")
+        if not (type(q_cmd) is np.ndarray and q_cmd.dtype is _F64 and q_cmd.shape == shape):
+            q_cmd = composer.joints(q_cmd, "q_cmd")
+        if not (type(X_EF) is np.ndarray and X_EF.dtype is _F64 and X_EF.shape == (4, 4)):
+            X_EF = _array(X_EF, "X_EF")
+            if X_EF.shape != (4, 4):
+                raise ControllerError(f"X_EF is a 4x4 pose, not of shape {X_EF.shape}")
+        if tasks is not self._checked:
+            self._check_tasks(tasks)
         goals, spec = tasks
         normalized = np.empty(len(self._kinds))
         dq, phi, met = task_kernel.update(
             q, q_cmd, self._fixed, self._axes, X_EF, spec, goals, self._params,
             *self._constants, normalized,
         )  # fmt: skip
-        return self._composer.judge(phi, met, dq, progress), normalized
+        return composer.judge(phi, met, dq, progress), normalized
+
+    def _check_tasks(self, tasks) -> None:
+        """Raise ControllerError unless `tasks` is a (goals, layout) of `pack` for these
+        controllers (the kernel indexes the goals by the layout unchecked). The last tasks
+        checked pass at once: an update's tasks change only when a goal does."""
+        if tasks is self._checked:
+            return
+        k = len(self._kinds)
+        try:
+            goals, spec = tasks
+            ok = (
+                type(goals) is np.ndarray
+                and type(spec) is np.ndarray
+                and goals.dtype == np.float64
+                and spec.dtype == np.int64
+                and goals.ndim == 1
+                and spec.shape == (4 * k + 4,)
+                and spec[0] == k
+                and goals.shape[0] == spec[2 + 3 * k]
+                and spec[1 : 1 + k].tolist() == self._kinds
+                and spec[3 + 3 * k :].tolist() == self._param_offsets
+            )
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise ControllerError("a compiled update's tasks are what its pack(goals) returns")
+        self._checked = tasks

@@ -22,7 +22,9 @@ across controllers, so each controller also reports φ̃ = (e / tol)², its natu
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import numbers
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -53,12 +55,46 @@ class TaskStep:
     met: bool
 
 
+def _is_real(value) -> bool:
+    """Whether `value` is a real number (int, float, a numpy scalar), not a bool."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool | np.bool_)
+
+
+def _is_finite(value) -> bool:
+    """Whether `value` is a finite real number (not a bool; an int too large for a float is
+    not finite)."""
+    try:
+        return _is_real(value) and math.isfinite(value)
+    except OverflowError:
+        return False
+
+
+def _positive(who: str, name: str, value) -> float:
+    """`value` as a positive finite float, or a ControllerError naming `who`'s `name`."""
+    if not (_is_finite(value) and value > 0):
+        raise ControllerError(f"{who} {name} must be a positive number, not {value!r}")
+    return float(value)
+
+
+def _array(value, what: str) -> np.ndarray:
+    """`value` as a contiguous float array, or a ControllerError naming `what`."""
+    try:
+        return np.ascontiguousarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ControllerError(f"{what} must be numbers, not {value!r}") from None
+
+
 @dataclass(frozen=True)
 class Controller:
     """Base of the object-centric controllers; subclasses set `kind` and `step`.
 
+    tolerance: the error at which the objective is met, in the task's units, > 0;
     gain: fraction of the remaining error asked for per update, in (0, 1];
-    max_step: cap on one update's task-space step, in the task's units.
+    max_step: cap on one update's task-space step, in the task's units, > 0.
+
+    Construction checks these and the kind's own `positive` parameters (finite numbers
+    above 0, stored as floats), so a bad parameter fails where the controller is made
+    (for a basis: when it loads), never as a division by zero inside a walkout.
     """
 
     tolerance: float
@@ -69,14 +105,14 @@ class Controller:
     goal_type: ClassVar[str] = "pose"  # "pose" (a FrameGoal or 4x4) or "joint" (angles)
     goal_size: ClassVar[int] = 1  # entries of a joint goal
     kernel: ClassVar[int | None] = None  # its compiled task's kind in ccb.task_kernel
+    positive: ClassVar[tuple[str, ...]] = ()  # the kind's own parameters that must be > 0
 
     def __post_init__(self):
-        for name in ("tolerance", "gain", "max_step"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ControllerError(f"{self.kind} {name} must be positive, not {value!r}")
+        who = self.kind or type(self).__name__
+        for name in ("tolerance", "gain", "max_step", *self.positive):
+            object.__setattr__(self, name, _positive(who, name, getattr(self, name)))
         if self.gain > 1:
-            raise ControllerError(f"{self.kind} gain must be at most 1, not {self.gain!r}")
+            raise ControllerError(f"{who} gain must be at most 1, not {self.gain!r}")
 
     @property
     def compiled(self) -> bool:
@@ -88,11 +124,11 @@ class Controller:
         """One update: the task (J, dx), potentials and met, at `frame` towards `goal`."""
         if self.kernel is None:
             raise NotImplementedError(f"controller {self.kind!r} implements no step")
-        q = np.ascontiguousarray(frame.q, dtype=float)
-        R, p, J_WF = (
-            np.ascontiguousarray(a, dtype=float) for a in (frame.R_WF, frame.p_WF, frame.J_WF)
-        )
-        n = len(q)
+        if not isinstance(frame, FrameState):
+            raise ControllerError(f"a controller steps from a FrameState, not {frame!r}")
+        q = _array(frame.q, "a frame state's q")
+        R, p, J_WF = (_array(a, "a frame state") for a in (frame.R_WF, frame.p_WF, frame.J_WF))
+        n = len(q) if q.ndim == 1 else -1
         if q.shape != (n,) or R.shape != (3, 3) or p.shape != (3,) or J_WF.shape != (6, n):
             raise ControllerError(
                 f"a frame state needs R (3, 3), p (3,), J (6, n) and q (n,), got {R.shape}, "
@@ -119,16 +155,22 @@ class Controller:
 
     def packed_goal(self, goal, n: int) -> np.ndarray:
         """`goal` as the compiled task reads it, for n arm joints: a frame goal packed
-        (`FrameGoal.packed`), a joint goal as a vector of its `goal_size` angles [rad]."""
+        (`FrameGoal.packed`), a joint goal as a vector of its `goal_size` angles [rad].
+        A NaN or infinite goal is packed as it is (the composer's fault, no step); a goal
+        of the wrong shape or type is a ControllerError."""
+        self._check_joints(n)
         if self.goal_type != "joint":
             return FrameGoal.of(goal).packed
         size = n if self.kernel == task_kernel.JOINT else self.goal_size  # J = I: n angles
-        packed = np.ascontiguousarray(np.atleast_1d(np.asarray(goal, dtype=float)).ravel())
+        packed = np.atleast_1d(_array(goal, f"a {self.kind} goal")).ravel()
         if packed.shape != (size,):
             raise ControllerError(
                 f"a {self.kind} goal holds {size} joint angle(s), not {packed.shape[0]}"
             )
         return packed
+
+    def _check_joints(self, n: int) -> None:
+        """Raise ControllerError unless this controller can drive an arm of n joints."""
 
 
 @dataclass(frozen=True)
@@ -143,14 +185,28 @@ class FrameGoal:
     X_WG: np.ndarray  # (4, 4)
     angles: tuple[float, ...] | None = None
 
+    def __post_init__(self):
+        """X_WG as a (4, 4) float array (NaN or infinity stays: the composer's fault) and
+        the angles as a tuple of finite numbers [deg], or a ControllerError."""
+        X = self.X_WG
+        X = _array(X.GetAsMatrix4() if hasattr(X, "GetAsMatrix4") else X, "a goal pose")
+        if X.shape != (4, 4):
+            raise ControllerError(f"a goal pose is a 4x4 matrix, not of shape {X.shape}")
+        object.__setattr__(self, "X_WG", X)
+        if self.angles is not None:
+            angles = self.angles
+            if isinstance(angles, str) or not all(map(_is_finite, _iterable(angles))):
+                raise ControllerError(
+                    f"a goal's angles are None or a list of finite degrees, not {angles!r}"
+                )
+            object.__setattr__(self, "angles", tuple(float(a) for a in angles))
+
     @property
     def packed(self) -> np.ndarray:
         """This goal as a compiled task reads it (read-only; ``ccb.task_kernel``): X_WG
         row-major, its symmetry, then the allowed yaws [rad]."""
         if (packed := self.__dict__.get("_packed")) is None:
-            X = np.asarray(self.X_WG, dtype=float)
-            if X.shape != (4, 4):
-                raise ControllerError(f"a goal pose is a 4x4 matrix, not of shape {X.shape}")
+            X = self.X_WG
             if self.angles is None:
                 symmetry, yaws = task_kernel.EXACT, []
             elif not self.angles:
@@ -165,7 +221,7 @@ class FrameGoal:
     @staticmethod
     def of(goal) -> FrameGoal:
         """`goal` as a FrameGoal (a bare 4x4 pose means the exact orientation)."""
-        return goal if isinstance(goal, FrameGoal) else FrameGoal(np.asarray(goal))
+        return goal if isinstance(goal, FrameGoal) else FrameGoal(goal)
 
     @property
     def p(self) -> np.ndarray:
@@ -217,13 +273,21 @@ class FrameGoal:
         return X
 
 
+def _iterable(value) -> tuple:
+    try:
+        return tuple(value)
+    except TypeError:
+        return (None,)  # not a list: rejected by the caller
+
+
 def rotation_error(R_WF: np.ndarray, R_WGoal: np.ndarray) -> np.ndarray:
     """Axis times angle [rad] of R_goal R⁻¹ in the world frame: the ω that aligns F (near π,
     the axis from R + I, where the skew part vanishes)."""
+    R, R_goal = _array(R_WF, "a rotation"), _array(R_WGoal, "a rotation")
+    if R.shape != (3, 3) or R_goal.shape != (3, 3):
+        raise ControllerError(f"rotations are 3x3, not of shapes {R.shape} and {R_goal.shape}")
     w = np.empty(3)
-    task_kernel.rotation_error(
-        np.ascontiguousarray(R_WF, dtype=float), np.ascontiguousarray(R_WGoal, dtype=float), w
-    )
+    task_kernel.rotation_error(R, R_goal, w)
     return w
 
 
@@ -271,6 +335,7 @@ class PoseController(Controller):
     max_angle_step: float = 0.1  # [rad] per update
     kind: ClassVar[str] = "pose"
     kernel: ClassVar[int] = task_kernel.POSE
+    positive: ClassVar[tuple[str, ...]] = ("angle_tolerance", "max_angle_step")
 
     def _extra_params(self) -> tuple[float, ...]:
         return (self.angle_tolerance, self.max_angle_step)
@@ -294,17 +359,31 @@ class ScrewController(Controller):
     kind: ClassVar[str] = "screw"
     goal_type: ClassVar[str] = "joint"
     kernel: ClassVar[int] = task_kernel.SCREW
+    positive: ClassVar[tuple[str, ...]] = ("theta",)
 
     def __post_init__(self):
         super().__post_init__()
-        if not (isinstance(self.joint, int) and 0 <= self.joint < 7):
-            raise ControllerError(f"screw joint must be an arm joint 0..6, not {self.joint!r}")
+        if self.theta >= 2 * math.pi:
+            raise ControllerError(f"screw theta must be less than a full turn, not {self.theta!r}")
+        joint = self.joint
+        if not (isinstance(joint, numbers.Integral) and not isinstance(joint, bool | np.bool_)):
+            raise ControllerError(f"screw joint must be an arm joint 0..6, not {joint!r}")
+        if not 0 <= joint < 7:
+            raise ControllerError(f"screw joint must be an arm joint 0..6, not {joint!r}")
+        object.__setattr__(self, "joint", int(joint))
 
     def _extra_params(self) -> tuple[float, ...]:
         return (float(self.joint),)
 
+    def _check_joints(self, n: int) -> None:
+        if self.joint >= n:
+            raise ControllerError(f"screw joint {self.joint} is not one of the arm's {n} joints")
+
     def goal_from(self, q_init: float, q_lo: float, q_hi: float) -> float:
         """q_init + θ [rad], or q_init − θ when that one stays within [q_lo, q_hi]."""
+        angles = (q_init, q_lo, q_hi)
+        if not all(map(_is_finite, angles)):
+            raise ControllerError(f"a screw goal needs finite angles [rad], not {angles!r}")
         for goal in (q_init + self.theta, q_init - self.theta):
             if q_lo <= goal <= q_hi:
                 return goal
@@ -356,19 +435,33 @@ def controllers_from_basis(basis, names) -> dict[str, Controller]:
     """The basis's controllers `names`, built from their kinds, tolerances and parameters."""
     out = {}
     for name in names:
-        spec = basis.controller(name)
-        out[name] = make_controller(spec.kind, tolerance=spec.tolerance, **dict(spec.params))
+        out[name] = controller_from_spec(basis.controller(name))
     return out
+
+
+def controller_from_spec(spec) -> Controller:
+    """The controller of a basis's ControllerSpec: its kind, tolerance and params."""
+    if "tolerance" in spec.params:
+        raise ControllerError(
+            f"the params of controller {spec.name!r} repeat its tolerance; give it once"
+        )
+    return make_controller(spec.kind, tolerance=spec.tolerance, **dict(spec.params))
 
 
 def make_controller(kind: str, **params) -> Controller:
     """A controller of a registered kind, with its parameters (tolerance, gain, ...)."""
     try:
         cls = CONTROLLER_KINDS[kind]
-    except KeyError:
+    except (KeyError, TypeError):
         known = ", ".join(sorted(CONTROLLER_KINDS))
         raise ControllerError(f"unknown controller kind {kind!r}; known kinds: {known}") from None
     try:
         return cls(**params)
     except TypeError as e:
+        takes = [f.name for f in dataclasses.fields(cls) if f.init]
+        if unknown := [name for name in params if name not in takes]:
+            raise ControllerError(
+                f"controller kind {kind!r} has no parameter {unknown[0]!r}; it takes "
+                f"{', '.join(takes)}"
+            ) from None
         raise ControllerError(f"bad parameters for controller {kind!r}: {e}") from None

@@ -12,6 +12,8 @@ stopping early when the composition meets its objectives or makes bad progress.
 
 from __future__ import annotations
 
+import numbers
+import os
 import time
 from collections.abc import Mapping
 
@@ -24,15 +26,54 @@ from pydrake.systems.primitives import ConstantVectorSource
 
 from ccb.composer import ComposerSettings
 from ccb.composition import Composition
-from ccb.controllers import Controller, FrameGoal, ScrewController, controllers_from_basis
+from ccb.controllers import (
+    Controller,
+    FrameGoal,
+    ScrewController,
+    _is_finite,
+    controllers_from_basis,
+)
 from ccb.diagrams.scenario import Scenario
-from ccb.diagrams.station import Station, StationDiagram, build_station
+from ccb.diagrams.station import (
+    Station,
+    StationDiagram,
+    _mine,
+    build_station,
+    check_scenario,
+)
 from ccb.diagrams.walkout import connect_task
 from ccb.errors import ControllerError, ModelError
 from ccb.models.baxter import FINGER_OPEN, NEUTRAL_ARM_Q, SIDES, arm_joint_names
 from ccb.systems.composition import NullspaceComposition
 from ccb.systems.controllers import ControllerSystem
 from ccb.systems.kinematics import ArmKinematics
+
+
+def _positive_int(value, what: str) -> int:
+    """`value` as an int >= 1 (not a bool, not a float), or a ControllerError."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+        raise ControllerError(f"{what} must be a positive integer, not {value!r}")
+    return int(value)
+
+
+def _side(side) -> str:
+    if side not in SIDES:
+        raise ModelError(f"unknown arm side {side!r}; choose 'right' or 'left'")
+    return side
+
+
+def _compose_diagram(diagram, where: str) -> ComposeDiagram:
+    if not isinstance(diagram, ComposeDiagram):
+        raise ControllerError(
+            f"{where} takes a ComposeDiagram (build_compose_diagram), not {diagram!r}"
+        )
+    return diagram
+
+
+def _rigid(X, what: str) -> RigidTransform:
+    if not isinstance(X, RigidTransform) or not np.isfinite(X.GetAsMatrix4()).all():
+        raise ControllerError(f"{what} must be a finite RigidTransform, not {X!r}")
+    return X
 
 
 class ComposeDiagram(StationDiagram):
@@ -57,6 +98,14 @@ def build_compose_diagram(
 
     The other arm holds Baxter's neutral pose and both grippers stay open.
     """
+    composition = Composition.parse(composition)
+    side = _side(side)
+    if not isinstance(controllers, Mapping) or not all(
+        isinstance(c, Controller) for c in controllers.values()
+    ):
+        raise ControllerError("build_compose_diagram's controllers map names to Controllers")
+    if settings is not None and not isinstance(settings, ComposerSettings):
+        raise ControllerError(f"settings must be ComposerSettings, not {settings!r}")
     missing = [n for n in composition.priority if n not in controllers]
     if missing:
         raise ControllerError(f"no controller named {', '.join(map(repr, missing))}")
@@ -104,9 +153,11 @@ def site_in_gripper(station: Station, part: str, site: str) -> RigidTransform:
 
 def put_in_hand(diagram: ComposeDiagram, context, part: str, q: np.ndarray, side="right"):
     """Set the arm to q [rad], the part in the gripper at its grasp, and weld it there."""
+    diagram = _compose_diagram(diagram, "put_in_hand")
     station, plant = diagram.station, diagram.station.plant
-    plant_context = plant.GetMyMutableContextFromRoot(context)
-    for name, angle in zip(arm_joint_names(side), q, strict=True):
+    q = diagram.kinematics.joints(q, "q")
+    plant_context = _mine(plant, context)
+    for name, angle in zip(arm_joint_names(_side(side)), q, strict=True):
         plant.GetJointByName(name).set_angle(plant_context, angle)
     X_WG = station.gripper_frame(side).CalcPoseInWorld(plant_context)
     X_PG = station.frame(part, "grasp").GetFixedPoseInBodyFrame()
@@ -116,15 +167,19 @@ def put_in_hand(diagram: ComposeDiagram, context, part: str, q: np.ndarray, side
 
 def in_collision(diagram: ComposeDiagram, context, depth: float = 1e-3) -> bool:
     """Whether any unfiltered pair of geometries penetrates deeper than `depth` [m]."""
-    query = diagram.station.GetOutputPort("query_object").Eval(
-        diagram.station.GetMyContextFromRoot(context)
-    )
+    diagram = _compose_diagram(diagram, "in_collision")
+    if not (_is_finite(depth) and depth >= 0):
+        raise ControllerError(f"the penetration depth must be >= 0 m, not {depth!r}")
+    query = diagram.station.GetOutputPort("query_object").Eval(_mine(diagram.station, context))
     return any(p.depth > depth for p in query.ComputePointPairPenetration())
 
 
 def sample_start(diagram, context, rng, part: str, side="right", tries: int = 500) -> np.ndarray:
     """A uniform arm configuration within the limits, collision-free with the part in hand."""
-    kin = diagram.kinematics
+    kin = _compose_diagram(diagram, "sample_start").kinematics
+    if not isinstance(rng, np.random.Generator):
+        raise ControllerError(f"sampling needs a numpy Generator, not {rng!r}")
+    tries = _positive_int(tries, "tries")
     for _ in range(tries):
         q = rng.uniform(kin.q_lo, kin.q_hi)
         put_in_hand(diagram, context, part, q, side)
@@ -138,6 +193,10 @@ def goals_for(
 ):
     """Each controller's goal: a FrameGoal at X_WGoal with the site's allowed `angles` [deg]
     about z (None: exact; (): any) for frame controllers; for screw q_init + θ [rad]."""
+    diagram = _compose_diagram(diagram, "goals_for")
+    X_WGoal = _rigid(X_WGoal, "the goal pose X_WGoal")
+    if q_goal_wrist is not None and not _is_finite(q_goal_wrist):
+        raise ControllerError(f"the wrist goal must be a finite angle [rad], not {q_goal_wrist!r}")
     goals = {}
     for name, system in diagram.controllers.items():
         c = system.controller
@@ -147,6 +206,7 @@ def goals_for(
             if q_goal_wrist is not None:
                 goals[name] = float(q_goal_wrist)
             elif isinstance(c, ScrewController):
+                q_start = kin.joints(q_start, "q_start")
                 goals[name] = c.goal_from(float(q_start[j]), kin.q_lo[j], kin.q_hi[j])
             else:
                 raise ControllerError(f"controller {name!r} needs a joint goal")
@@ -156,10 +216,28 @@ def goals_for(
 
 
 def set_goals(diagram: ComposeDiagram, context, goals: Mapping, X_GF: RigidTransform) -> None:
-    """Fix the diagram's goal and grasp inputs in `context`."""
-    for name, goal in goals.items():
-        port = diagram.GetInputPort(f"goal_{name}")
-        port.FixValue(context, [goal] if isinstance(goal, float) else AbstractValue.Make(goal))
+    """Fix the diagram's goal and grasp inputs in `context`: each goal a FrameGoal, or a
+    joint angle [rad] for a joint controller (screw)."""
+    diagram = _compose_diagram(diagram, "set_goals")
+    context = _mine(diagram, context)
+    X_GF = _rigid(X_GF, "the grasp X_GF")
+    fixed = []
+    for name, goal in dict(goals).items():
+        if name not in diagram.controllers:
+            known = ", ".join(diagram.controllers)
+            raise ControllerError(
+                f"the diagram has no controller {name!r} to give a goal; it has {known}"
+            )
+        if diagram.controllers[name].controller.goal_type == "joint":
+            if not isinstance(goal, numbers.Real) or isinstance(goal, bool):
+                raise ControllerError(f"the goal of {name!r} is a joint angle [rad], not {goal!r}")
+            fixed.append((name, [float(goal)]))
+        elif isinstance(goal, FrameGoal):
+            fixed.append((name, AbstractValue.Make(goal)))
+        else:
+            raise ControllerError(f"the goal of {name!r} is a FrameGoal, not {goal!r}")
+    for name, value in fixed:
+        diagram.GetInputPort(f"goal_{name}").FixValue(context, value)
     diagram.GetInputPort("grasp").FixValue(context, X_GF)
 
 
@@ -172,6 +250,10 @@ def run_until_done(
     wall and simulated seconds; with `record_q`, also the measured arm angles [rad] at every
     plant step (`q`, one row per step).
     """
+    diagram = _compose_diagram(diagram, "run_until_done")
+    steps = _positive_int(steps, "steps")
+    if not isinstance(simulator, Simulator):
+        raise ControllerError(f"run_until_done takes a Simulator of the diagram, not {simulator!r}")
     context = simulator.get_context()
     composer = diagram.composition
     sub = composer.GetMyContextFromRoot(context)
@@ -219,17 +301,28 @@ def run_compose(
     part: str | None = None,
     record=None,
 ) -> dict:
-    """One composition from a seeded random start, the part in hand, onto its target site."""
-    from ccb.basis import default_basis
+    """One composition from a seeded random start, the part in hand, onto its target site.
+
+    `composition`: a Composition or its label ("pos ◁ rot"); `steps`: the updates at most,
+    a positive integer; `part`: the held part's name (None: the action's default);
+    `record`: a path for a Meshcat recording, or None. Bad arguments are typed errors.
+    """
+    from ccb.basis import CausalControlBasis, default_basis
     from ccb.diagrams.recording import find_visualizer, start_meshcat, write_recording
 
+    scenario = check_scenario(scenario, "run_compose") or Scenario()
+    if basis is not None and not isinstance(basis, CausalControlBasis):
+        raise ControllerError(f"the basis must be a CausalControlBasis, not {basis!r}")
     basis = basis or default_basis()
-    allowed = basis.causal(action).controllers if action in basis.connect_actions else None
-    if allowed is None:
+    if not isinstance(action, str) or action not in basis.connect_actions:
         raise ControllerError(f"{action!r} is not a connect action of the basis")
-    composition.validate_for(allowed)
-    if steps < 1:
-        raise ControllerError(f"steps must be a positive integer, not {steps!r}")
+    allowed = basis.causal(action).controllers
+    composition = Composition.parse(composition).validate_for(allowed)
+    steps = _positive_int(steps, "steps")
+    if part is not None and not isinstance(part, str):
+        raise ControllerError(f"the part must be a part's name, not {part!r}")
+    if record is not None and not isinstance(record, str | os.PathLike):
+        raise ControllerError(f"a recording is written to a path, not {record!r}")
     from ccb.models.furniture import load_furniture
 
     task = connect_task(load_furniture(scenario.furniture), action, part)

@@ -71,7 +71,7 @@ from ccb.models.baxter import NEUTRAL_ARM_Q
 from ccb.models.furniture import load_furniture
 from ccb.stats import Outcome
 
-from .walkout import WalkoutConfig, WalkoutWorker, connect_task
+from .walkout import WalkoutConfig, WalkoutWorker, connect_task, is_walkout_fault
 
 CHUNK = 10  # walkouts per chunk, at most: IPC costs < 2 %, a kill loses <= 10 per worker
 CONNECT_TIMEOUT = 5.0  # [s] to reach a Dask scheduler
@@ -107,8 +107,9 @@ def run_chunk(
     items: Sequence[tuple[str, int]],
     start: Start | None = None,
 ) -> list[WalkoutResult]:
-    """Run the (composition label, index) ``items`` on this process's cached worker. Never
-    raises for a walkout: its faults are ``failed`` results (building the worker may)."""
+    """Run the (composition label, index) ``items`` on this process's cached worker. A
+    walkout's numerical faults (`is_walkout_fault`) are ``failed`` results; anything else
+    (a bug: ZeroDivisionError, TypeError, ...) raises, as building the worker may."""
     worker = cached_worker(config, basis_yaml)
     if start is not None:
         q_start, q_goal, X_WT = start
@@ -123,7 +124,9 @@ def _pointwise(worker: WalkoutWorker, label: str, index: int, seed: int) -> Walk
     wseed = walkout_seed(seed, label, index)
     try:
         p = worker.pointwise(label, index, seed)
-    except Exception as e:  # as in WalkoutWorker.run: a fault is a failed result
+    except Exception as e:  # as in WalkoutWorker.run: a fault is a failed result, a bug raises
+        if not is_walkout_fault(e):
+            raise
         error = f"{type(e).__name__}: {e}".splitlines()[0]
         return WalkoutResult(
             label, index, wseed, Outcome.FAILED, math.nan, math.nan, 0,
@@ -266,7 +269,7 @@ def _execute(config, basis_yaml, method, seed, todo, start, workers, client, sch
         yield from _on_scheduler(scheduler, args, todo, start)
     elif (workers := workers or os.cpu_count() or 1) == 1:
         for chunk in _chunks(todo, 1):
-            yield run_chunk(*args, chunk, start)
+            yield _serial(run_chunk, *args, chunk, start)
     else:
         yield from _on_pool(workers, args, todo, start)
 
@@ -388,6 +391,16 @@ def _terminate(pool: ProcessPoolExecutor) -> None:
     for process in list((getattr(pool, "_processes", None) or {}).values()):
         process.terminate()
     pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _serial(run, *args) -> list[WalkoutResult]:
+    """A chunk run in this process, its errors reported as `_result` reports a worker's."""
+    try:
+        return run(*args)
+    except CcbError:
+        raise
+    except Exception as e:
+        raise ExecutionError(f"a walkout worker failed: {type(e).__name__}: {e}") from e
 
 
 def _result(future) -> list[WalkoutResult]:

@@ -16,6 +16,8 @@ The grasp and connection welds are declared before Finalize, at canonical offset
 from __future__ import annotations
 
 import math
+import numbers
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,11 +29,11 @@ from pydrake.geometry import (
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.plant import AddMultibodyPlant
 from pydrake.multibody.tree import BodyIndex
-from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.framework import Context_, Diagram, DiagramBuilder
 from pydrake.systems.primitives import MatrixGain, Multiplexer
 
 from ccb.diagrams.scenario import Scenario
-from ccb.errors import ModelError, ScenarioError
+from ccb.errors import ControllerError, ModelError, ScenarioError
 from ccb.models.baxter import (
     FINGER_OPEN,
     NEUTRAL_ARM_Q,
@@ -52,6 +54,39 @@ from ccb.models.furniture import (
 
 # [m] half extents (x, y) of the work table's top in models/scene/work_table.sdf.
 WORK_TABLE_HALF_EXTENTS = (0.4, 0.9)
+
+
+def _is_finite(value) -> bool:
+    """Whether `value` is a finite real number (not a bool)."""
+    try:
+        return (
+            isinstance(value, numbers.Real)
+            and not isinstance(value, bool | np.bool_)
+            and math.isfinite(value)
+        )
+    except OverflowError:  # an int too large for a float
+        return False
+
+
+def _context(context, what: str = "a station context"):
+    """`context` if it is a Drake Context (Drake aborts the process on None), else a
+    ModelError; whose context it is, the system that takes it checks (`_mine`)."""
+    if not isinstance(context, Context_[float]):
+        raise ModelError(
+            f"{what} must be a Drake Context (station.CreateDefaultContext()), not {context!r}"
+        )
+    return context
+
+
+def _mine(system, context):
+    """`system`'s own context within `context` (its own, or a diagram's around it), or a
+    ModelError when `context` belongs to another system."""
+    try:
+        return system.GetMyMutableContextFromRoot(_context(context))
+    except RuntimeError:
+        raise ModelError(
+            f"the context given is not of {system.get_name()} nor of a diagram that holds it"
+        ) from None
 
 
 @dataclass(frozen=True)
@@ -87,18 +122,20 @@ class Welds:
     def _weld(self, name: str) -> Weld:
         try:
             return self._welds[name]
-        except KeyError:
+        except (KeyError, TypeError):
             raise ModelError(f"the station declares no weld named {name!r}") from None
 
     def set(self, context, name: str, active: bool) -> None:
         """Activate or deactivate one weld in the plant's context (or any parent context)."""
-        plant_context = self._plant.GetMyMutableContextFromRoot(context)
-        self._plant.SetConstraintActiveStatus(plant_context, self._weld(name).id, active)
+        if not isinstance(active, bool | np.bool_):
+            raise ModelError(f"a weld is switched on or off by True or False, not {active!r}")
+        weld = self._weld(name)
+        self._plant.SetConstraintActiveStatus(_mine(self._plant, context), weld.id, bool(active))
 
     def is_active(self, context, name: str) -> bool:
         """Whether weld `name` is active in `context` (the plant's or any parent context)."""
-        plant_context = self._plant.GetMyContextFromRoot(context)
-        return self._plant.GetConstraintActiveStatus(plant_context, self._weld(name).id)
+        weld = self._weld(name)
+        return self._plant.GetConstraintActiveStatus(_mine(self._plant, context), weld.id)
 
     def active(self, context) -> tuple[str, ...]:
         """The names of the welds active in `context`, in declaration order."""
@@ -146,7 +183,9 @@ class Station(Diagram):
 
     def frame(self, part: str, name: str):
         """A named frame (site or grasp) of a part."""
-        if not self.plant.HasFrameNamed(name, self.parts[part]):
+        if part not in self.parts:
+            raise ModelError(f"the station has no part {part!r}; it has {', '.join(self.parts)}")
+        if not isinstance(name, str) or not self.plant.HasFrameNamed(name, self.parts[part]):
             raise ModelError(f"part {part!r} has no frame {name!r}")
         return self.plant.GetFrameByName(name, self.parts[part])
 
@@ -173,7 +212,7 @@ class StationDiagram(Diagram):
 
 def build_station(scenario: Scenario | None = None, meshcat=None) -> Station:
     """Build the station of `scenario` (validated), with Meshcat visualisation when given."""
-    scenario = (scenario or Scenario()).validate()
+    scenario = (check_scenario(scenario, "build_station") or Scenario()).validate()
     spec = load_furniture(scenario.furniture)
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
@@ -206,7 +245,81 @@ def build_station(scenario: Scenario | None = None, meshcat=None) -> Station:
     return station
 
 
+def check_scenario(scenario, where: str) -> Scenario | None:
+    """`scenario` if it is a Scenario or None, else a ScenarioError saying what to pass."""
+    if scenario is None or isinstance(scenario, Scenario):
+        return scenario
+    hint = (
+        f"load_scenario(furniture={scenario!r})" if isinstance(scenario, str) else "load_scenario()"
+    )
+    raise ScenarioError(f"{where} takes a Scenario, not {scenario!r}: pass one, e.g. {hint}")
+
+
 PLACEMENT_RESTARTS = 20  # whole draws before a placement is given up
+PLACEMENT_DRAWS = 200_000  # draws of one part's pose, at most, over every restart
+"""The total work a placement may take: 20 restarts of 5 parts at the default 2000 tries
+each, so no placement the defaults allow changes, and a huge `max_tries` cannot hang."""
+
+
+def _pair(value) -> tuple[float, float] | None:
+    """`value` as two finite floats, or None when it is not a pair of finite numbers."""
+    if isinstance(value, str | bytes):
+        return None
+    try:
+        a, b = value
+    except (TypeError, ValueError):
+        return None
+    return (float(a), float(b)) if _is_finite(a) and _is_finite(b) else None
+
+
+def _check_placement(spec: FurnitureSpec, scenario: Scenario, half_table: np.ndarray) -> None:
+    """Raise ScenarioError when the placement bounds are malformed (not finite [low, high],
+    a bad reach disc, clearance or budget) or plainly impossible: the free parts' region
+    misses the reach disc, a part is wider than the table, or the footprints with their
+    clearance cover more area than the table (the discs of radius r + clearance / 2 are
+    disjoint and lie on the table grown by clearance / 2)."""
+    if not isinstance(scenario, Scenario):
+        check_scenario(scenario, "a placement")
+    p = scenario.placement
+    for name in ("x", "y", "yaw", "jig_x", "jig_y", "jig_yaw"):
+        lo_hi = _pair(getattr(p, name))
+        if lo_hi is None or not lo_hi[0] <= lo_hi[1]:
+            raise ScenarioError(
+                f"placement.{name} must be finite [low, high], not {getattr(p, name)!r}"
+            )
+    c = _pair(p.reach_center)
+    if c is None:
+        raise ScenarioError(
+            f"placement.reach_center must be finite [x, y] [m], not {p.reach_center!r}"
+        )
+    if not (_is_finite(p.reach_radius) and p.reach_radius > 0):
+        raise ScenarioError(f"placement.reach_radius must be positive, not {p.reach_radius!r}")
+    if not (_is_finite(p.clearance) and p.clearance >= 0):
+        raise ScenarioError(f"placement.clearance must be >= 0 m, not {p.clearance!r}")
+    tries = p.max_tries
+    if isinstance(tries, bool) or not isinstance(tries, numbers.Integral) or tries < 1:
+        raise ScenarioError(f"placement.max_tries must be a positive integer, not {tries!r}")
+    for name in ("work_table_x", "work_table_height"):
+        if not _is_finite(getattr(scenario, name)):
+            raise ScenarioError(f"{name} must be a finite number, not {getattr(scenario, name)!r}")
+    if half_table.shape != (2,) or not (np.isfinite(half_table).all() and (half_table > 0).all()):
+        raise ScenarioError(f"the table's half extents must be positive, not {half_table.tolist()}")
+    seed = scenario.seed
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0:
+        raise ScenarioError(f"the seed must be a non-negative integer, not {seed!r}")
+    nearest = np.clip(c, [p.x[0], p.y[0]], [p.x[1], p.y[1]])  # of the free parts' region
+    if spec.free_parts and np.linalg.norm(nearest - np.asarray(c)) > p.reach_radius:
+        raise ScenarioError(
+            "placement.x and placement.y lie outside the reach disc; no free part can be placed"
+        )
+    widest = max(part.footprint_radius for part in spec.parts)
+    grown = 2 * half_table + p.clearance  # [m] the table grown by clearance / 2 a side
+    area = sum(math.pi * (part.footprint_radius + p.clearance / 2) ** 2 for part in spec.parts)
+    if widest > half_table.min() or area > grown[0] * grown[1]:
+        raise ScenarioError(
+            f"the parts of {spec.name!r} cannot fit on the work table with a clearance of "
+            f"{p.clearance:g} m; lower the clearance"
+        )
 
 
 def sample_placement(
@@ -225,13 +338,25 @@ def sample_placement(
     their part frame `rest_height` above the table surface. Interchangeable parts
     (`FurnitureSpec.interchangeable`) are then labelled by distance to the first jig.
     """
+    try:
+        half_table = np.asarray(table_half_extents, dtype=float)
+    except (TypeError, ValueError):
+        raise ScenarioError(f"bad table half extents {table_half_extents!r}") from None
+    _check_placement(spec, scenario, half_table)
     rng = np.random.default_rng(scenario.seed)
     p = scenario.placement
     anchors = anchors or {}
+    budget = PLACEMENT_DRAWS
     for _ in range(PLACEMENT_RESTARTS):  # a crowded draw starts over, from the same stream
-        poses = _place_all(spec, scenario, rng, anchors, np.asarray(table_half_extents))
+        poses, draws = _place_all(spec, scenario, rng, anchors, half_table, budget)
+        budget -= draws
         if poses is not None:
             break
+        if budget <= 0:
+            raise ScenarioError(
+                f"cannot place the parts of {spec.name!r} without overlap in "
+                f"{PLACEMENT_DRAWS} draws; widen the placement bounds or lower the clearance"
+            )
     else:
         raise ScenarioError(
             f"cannot place the parts of {spec.name!r} without overlap in {PLACEMENT_RESTARTS} "
@@ -247,9 +372,11 @@ def sample_placement(
     return poses
 
 
-def _place_all(spec, scenario, rng, anchors, half_table) -> dict[str, RigidTransform] | None:
-    """One draw of every part's pose (see `sample_placement`); None if one does not fit."""
+def _place_all(spec, scenario, rng, anchors, half_table, budget: int):
+    """One draw of every part's pose (see `sample_placement`), in at most `budget` draws of
+    a part's pose: (the poses, or None if one does not fit; the draws made)."""
     p = scenario.placement
+    draws = 0
     table_xy = np.array([scenario.work_table_x, 0.0])
     placed: list[tuple[np.ndarray, float]] = []
     poses = {}
@@ -257,7 +384,8 @@ def _place_all(spec, scenario, rng, anchors, half_table) -> dict[str, RigidTrans
         r = part.footprint_radius
         anchor = np.asarray(anchors.get(part.name, np.zeros(2)))[:2]
         x, y, yaw_range = (p.jig_x, p.jig_y, p.jig_yaw) if part.fixed else (p.x, p.y, p.yaw)
-        for _ in range(p.max_tries):
+        for _ in range(min(p.max_tries, budget - draws)):
+            draws += 1
             yaw = rng.uniform(*yaw_range)
             c, s = np.cos(yaw), np.sin(yaw)
             anchor_W = np.array([rng.uniform(*x), rng.uniform(*y)])
@@ -270,11 +398,11 @@ def _place_all(spec, scenario, rng, anchors, half_table) -> dict[str, RigidTrans
             ):
                 break
         else:
-            return None
+            return None, draws
         placed.append((xy, r))
         z = scenario.work_table_height + part.rest_height
         poses[part.name] = RigidTransform(RollPitchYaw(0, 0, yaw), [xy[0], xy[1], z])
-    return poses
+    return poses, draws
 
 
 def grasp_anchors(plant, parts, spec: FurnitureSpec) -> dict[str, np.ndarray]:
@@ -385,21 +513,55 @@ def _scene_graph_query_port(builder, plant):
     raise ModelError("the station has no scene graph")
 
 
+def _station_context(station, context, where: str):
+    """Check that `context` is `station`'s own (a Station and its context), or raise."""
+    if not isinstance(station, Station):
+        raise ModelError(f"{where} takes a Station (build_station(...)), not {station!r}")
+    _context(context, f"{where}'s context")
+    try:
+        station.ValidateContext(context)
+    except RuntimeError:
+        raise ModelError(
+            f"{where} needs the station's own context (station.CreateDefaultContext(), or "
+            "station.GetMyContextFromRoot(root) inside a diagram)"
+        ) from None
+
+
 def hold_inputs(station: Station, context, q_right=None, q_left=None, opening=FINGER_OPEN):
-    """Fix every station input so that both arms hold a pose and the grippers an opening."""
+    """Fix every station input so that both arms hold a pose and the grippers an opening.
+
+    q_right, q_left: 7 finite joint angles [rad] each (None: Baxter's neutral pose);
+    opening [m] in [0, FINGER_OPEN]. Anything else is a typed error (Drake would abort)."""
+    _station_context(station, context, "hold_inputs")
+    if not (_is_finite(opening) and 0 <= opening <= FINGER_OPEN):
+        raise ControllerError(
+            f"the gripper opening must be in [0, {FINGER_OPEN}] m, not {opening!r}"
+        )
+    held = []
     for side, q in (("right", q_right), ("left", q_left)):
-        q = np.array(NEUTRAL_ARM_Q if q is None else q, dtype=float)
+        try:
+            q = np.array(NEUTRAL_ARM_Q if q is None else q, dtype=float)
+        except (TypeError, ValueError):
+            raise ControllerError(f"q_{side} must be 7 joint angles [rad], not {q!r}") from None
+        if q.shape != (7,) or not np.isfinite(q).all():
+            raise ControllerError(f"q_{side} must be 7 finite joint angles [rad], not {q.tolist()}")
+        held.append((side, q))
+    for side, q in held:
         station.GetInputPort(f"{side}_arm_desired_state").FixValue(context, np.r_[q, 0 * q])
-        station.GetInputPort(f"{side}_gripper_position").FixValue(context, [opening])
+        station.GetInputPort(f"{side}_gripper_position").FixValue(context, [float(opening)])
 
 
 def arm_positions(station: Station, context, side: str = "right") -> np.ndarray:
     """Measured arm joint angles [rad], s0..w2."""
+    _station_context(station, context, "arm_positions")
+    if side not in SIDES:
+        raise ModelError(f"unknown arm side {side!r}; choose 'right' or 'left'")
     return station.GetOutputPort(f"{side}_arm_state").Eval(context)[:7].copy()
 
 
 def station_report(station: Station, context) -> dict:
     """Bodies, site and grasp frames and world poses of the parts, as plain JSON data."""
+    _station_context(station, context, "station_report")
     plant = station.plant
     plant_context = plant.GetMyContextFromRoot(context)
 
@@ -440,8 +602,11 @@ def run_station(scenario: Scenario, duration: float = 2.0, record=None) -> dict:
 
     from ccb.diagrams.recording import find_visualizer, start_meshcat, write_recording
 
-    if not (duration > 0 and math.isfinite(duration)):
+    scenario = check_scenario(scenario, "run_station") or Scenario()
+    if not (_is_finite(duration) and duration > 0):
         raise ScenarioError(f"the duration must be positive, not {duration!r}")
+    if record is not None and not isinstance(record, str | os.PathLike):
+        raise ScenarioError(f"a recording is written to a path, not {record!r}")
     meshcat = start_meshcat() if record else None
     started = time.perf_counter()
     station = build_station(scenario, meshcat)

@@ -84,8 +84,15 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus
 
 from ccb.composer import CompiledUpdate, Composer, ComposerSettings, Progress
 from ccb.composition import Composition
-from ccb.controllers import FrameGoal, controllers_from_basis
-from ccb.errors import ControllerError, ModelError
+from ccb.controllers import (
+    Controller,
+    FrameGoal,
+    _array,
+    _is_finite,
+    _is_real,
+    controllers_from_basis,
+)
+from ccb.errors import CcbError, ControllerError, ModelError
 from ccb.estimates import WalkoutResult, walkout_seed
 from ccb.models.baxter import (
     FINGER_OPEN,
@@ -107,8 +114,26 @@ from ccb.systems.kinematics import ArmKinematics
 FIDELITIES = ("dynamic", "kinematic")
 STARTS = ("uniform", "ready")
 TARGET_ANCHOR = "target_anchor"  # the world frame the target is welded to
+MAX_STEPS_PER_UPDATE = 1000  # plant steps: a 1e-9 s step would never finish a walkout
 READY_TRIES = 3  # ready starts drawn near one goal before another goal is drawn
 DEFAULT_PART = {"insert": "column", "screw": "leg0"}
+
+WALKOUT_FAULTS = (CcbError, RuntimeError, FloatingPointError, OverflowError, np.linalg.LinAlgError)
+"""What a walkout records as outcome ``failed`` rather than raising: ccb's own faults (no
+collision-free sample, a goal out of reach, a composition the action does not allow),
+Drake's (a RuntimeError: a solver that did not converge, a non-finite pose in the scene
+graph) and floating-point faults. Anything else a walkout raises (ZeroDivisionError,
+TypeError, AttributeError, KeyError, IndexError, AssertionError, ...) is a bug, and the run
+fails with it."""
+
+
+def is_walkout_fault(error: BaseException) -> bool:
+    """Whether `error` is a fault a walkout records as ``failed`` (`WALKOUT_FAULTS`) rather
+    than a bug that ends the run (NotImplementedError and RecursionError are RuntimeErrors
+    that are bugs)."""
+    return isinstance(error, WALKOUT_FAULTS) and not isinstance(
+        error, NotImplementedError | RecursionError
+    )
 
 
 @dataclass(frozen=True)
@@ -132,15 +157,30 @@ class WalkoutConfig:
 
     def validate(self) -> WalkoutConfig:
         """This config, or a ControllerError naming the first bad field."""
+        for name in ("furniture", "action", "part"):
+            if not isinstance(value := getattr(self, name), str):
+                raise ControllerError(f"the walkout {name} must be a name, not {value!r}")
         if self.fidelity not in FIDELITIES:
             raise ControllerError(
                 f"unknown fidelity {self.fidelity!r}; choose dynamic or kinematic"
             )
-        if not (isinstance(self.steps, int) and self.steps > 0):
-            raise ControllerError(f"steps must be a positive integer, not {self.steps!r}")
-        if not (math.isfinite(self.time_step) and self.time_step > 0):
+        for name in ("steps", "sample_tries"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ControllerError(f"{name} must be a positive integer, not {value!r}")
+        if not (_is_finite(self.time_step) and self.time_step > 0):
             raise ControllerError(f"the time step must be positive, not {self.time_step!r}")
+        if not isinstance(self.settings, ComposerSettings):
+            raise ControllerError(f"settings must be ComposerSettings, not {self.settings!r}")
+        for name in ("arm_kp", "arm_kd"):
+            if not (_is_finite(getattr(self, name)) and getattr(self, name) > 0):
+                raise ControllerError(f"{name} must be positive, not {getattr(self, name)!r}")
         per_update = self.settings.period / self.time_step
+        if self.fidelity == "dynamic" and not 1 <= round(per_update) <= MAX_STEPS_PER_UPDATE:
+            raise ControllerError(
+                f"the time step {self.time_step!r} s must give 1 to {MAX_STEPS_PER_UPDATE} plant "
+                f"steps per controller period of {self.settings.period!r} s"
+            )
         if self.fidelity == "dynamic" and abs(per_update - round(per_update)) > 1e-9 * per_update:
             raise ControllerError(
                 f"the time step {self.time_step!r} s must divide the controller period "
@@ -148,8 +188,19 @@ class WalkoutConfig:
             )
         if self.side not in SIDES:
             raise ControllerError(f"unknown arm side {self.side!r}")
-        if not (math.isfinite(self.ready_noise) and self.ready_noise >= 0):
-            raise ControllerError(f"the ready noise must be >= 0 rad, not {self.ready_noise!r}")
+        if not (_is_finite(self.ready_noise) and 0 <= self.ready_noise <= math.pi):
+            raise ControllerError(
+                f"the ready noise must be in [0, π] rad (beyond, a joint only wraps), not "
+                f"{self.ready_noise!r}"
+            )
+        d = self.ready_distance
+        if not (
+            isinstance(d, tuple | list)
+            and len(d) == 2
+            and all(map(_is_finite, d))
+            and 0 <= d[0] <= d[1]
+        ):
+            raise ControllerError(f"the ready distance must be [low, high] >= 0 m, not {d!r}")
         if self.starts not in STARTS:
             raise ControllerError(
                 f"unknown start distribution {self.starts!r}; choose uniform or ready"
@@ -368,13 +419,19 @@ class WalkoutDiagram(Diagram):
     def set_goals(self, context, goals: dict) -> None:
         """Fix each controller's `goal_<name>` input in `context` from `goals` (name -> a
         FrameGoal, or a joint angle [rad] as a float)."""
+        if missing := [name for name in self.goal_names if name not in goals]:
+            raise ControllerError(f"no goal for controller {missing[0]!r}")
         for name in self.goal_names:
             goal = goals[name]
-            value = [goal] if isinstance(goal, float) else AbstractValue.Make(goal)
+            value = [float(goal)] if _is_real(goal) else AbstractValue.Make(goal)
             self.GetInputPort(f"goal_{name}").FixValue(context, value)
 
     def set_target_pose(self, plant_context, X_WT: RigidTransform) -> None:
-        """Place the (world-welded) target body at X_WT in `plant_context`."""
+        """Place the (world-welded) target body at X_WT (finite, rigid) in `plant_context`."""
+        self._set_target_pose(plant_context, _checked_pose(X_WT, "the target pose X_WT"))
+
+    def _set_target_pose(self, plant_context, X_WT: RigidTransform) -> None:
+        """`set_target_pose` of a pose known to be good (sampled, or checked at the start)."""
         self.plant.GetFrameByName(TARGET_ANCHOR).SetPoseInParentFrame(plant_context, X_WT)
 
     def _exclude_robot_contacts(self) -> None:
@@ -391,6 +448,31 @@ class WalkoutDiagram(Diagram):
         manager.Apply(
             CollisionFilterDeclaration().ExcludeBetween(GeometrySet(robot), GeometrySet(part))
         )
+
+
+RIGID_TOLERANCE = 1e-6  # the most |RᵀR − I|, |det R − 1| and bottom-row error of a pose
+
+
+def _checked_pose(X, what: str) -> RigidTransform:
+    """`X` (a RigidTransform or a 4x4 matrix) as a finite, rigid RigidTransform, or a
+    ControllerError naming `what` (Drake takes any 4x4 as a pose, and aborts on NaN)."""
+    if isinstance(X, RigidTransform):
+        M = X.GetAsMatrix4()
+    else:
+        M = _array(X, what)
+        if M.shape != (4, 4):
+            raise ControllerError(f"{what} must be a RigidTransform or a 4x4 matrix")
+    if not np.isfinite(M).all():
+        raise ControllerError(f"{what} contains NaN or infinite values")
+    R = M[:3, :3]
+    error = max(
+        np.abs(R.T @ R - np.eye(3)).max(),
+        abs(np.linalg.det(R) - 1.0),
+        np.abs(M[3] - [0.0, 0.0, 0.0, 1.0]).max(),
+    )
+    if not error <= RIGID_TOLERANCE:
+        raise ControllerError(f"{what} is not a rigid transform (off by {error:.2g})")
+    return X if isinstance(X, RigidTransform) else RigidTransform(M)
 
 
 @dataclass
@@ -410,8 +492,12 @@ class WalkoutWorker:
     def __init__(self, config: WalkoutConfig, basis=None, controllers=None):
         """`controllers` (name -> Controller) replaces the action's own, e.g. to walk out a
         single controller or one of a user's; the held part and target stay the action's."""
-        from ccb.basis import default_basis
+        from ccb.basis import CausalControlBasis, default_basis
 
+        if not isinstance(config, WalkoutConfig):
+            raise ControllerError(f"a walkout worker is built from a WalkoutConfig, not {config!r}")
+        if basis is not None and not isinstance(basis, CausalControlBasis):
+            raise ControllerError(f"the basis must be a CausalControlBasis, not {basis!r}")
         self.config = config.validate()
         self.basis = basis or default_basis()
         if config.action not in self.basis.connect_actions:
@@ -423,6 +509,10 @@ class WalkoutWorker:
             names = self.basis.causal(config.action).controllers
             controllers = controllers_from_basis(self.basis, names)
         self.controllers = dict(controllers)
+        if not self.controllers or not all(
+            isinstance(n, str) and isinstance(c, Controller) for n, c in self.controllers.items()
+        ):
+            raise ControllerError("a walkout's controllers map names to Controllers")
         self.allowed = tuple(self.controllers)
         self.kinematics = ArmKinematics(config.side)
         self._checker = WalkoutDiagram(config, self.task)
@@ -447,10 +537,19 @@ class WalkoutWorker:
         return self.kinematics.gripper_pose(q).multiply(self.X_GF)
 
     def collision_free(self, q: np.ndarray, X_WT: RigidTransform, depth: float = 1e-3) -> bool:
-        """No pair of unfiltered geometries penetrates deeper than `depth` [m]."""
+        """No pair of unfiltered geometries penetrates deeper than `depth` [m]. A q that is
+        not the arm's finite joint angles, or a bad pose or depth, is a ControllerError."""
+        q = self.kinematics.joints(q)
+        X_WT = _checked_pose(X_WT, "the target pose X_WT")
+        if not (_is_finite(depth) and depth >= 0):
+            raise ControllerError(f"the penetration depth must be >= 0 m, not {depth!r}")
+        return self._collision_free(q, X_WT, depth)
+
+    def _collision_free(self, q: np.ndarray, X_WT: RigidTransform, depth: float = 1e-3) -> bool:
+        """`collision_free` of arguments known to be good (the sampler's own draws)."""
         plant, ctx = self._checker.plant, self._checker_plant
         plant.SetPositions(ctx, self._checker.arm, q)
-        self._checker.set_target_pose(ctx, X_WT)
+        self._checker._set_target_pose(ctx, X_WT)
         query = self._checker.GetOutputPort("query_object").Eval(self._checker_context)
         return not any(p.depth > depth for p in query.ComputePointPairPenetration())
 
@@ -459,19 +558,21 @@ class WalkoutWorker:
         collision-free start drawn from the configured distribution (`WalkoutConfig.starts`).
         A ready start near a goal that allows none (IK fails, or the arm meets itself) is
         given up after `READY_TRIES` draws for a new goal."""
+        if not isinstance(rng, np.random.Generator):
+            raise ControllerError(f"sampling needs a numpy Generator, not {rng!r}")
         tries = self.config.sample_tries
         if self.config.starts == "uniform":
             q_goal, X_WT = self._goal(rng)
             for _ in range(tries):
                 q_start = rng.uniform(self.kinematics.q_lo, self.kinematics.q_hi)
-                if self.collision_free(q_start, X_WT):
+                if self._collision_free(q_start, X_WT):
                     return q_start, q_goal, X_WT
         else:
             for _ in range(tries):
                 q_goal, X_WT = self._goal(rng)
                 for _ in range(READY_TRIES):
                     q_start = self._ready_start(rng, q_goal)
-                    if q_start is not None and self.collision_free(q_start, X_WT):
+                    if q_start is not None and self._collision_free(q_start, X_WT):
                         return q_start, q_goal, X_WT
         raise ModelError(f"no collision-free {self.config.starts} start in {tries} samples")
 
@@ -481,7 +582,7 @@ class WalkoutWorker:
         for _ in range(tries):
             q_goal = rng.uniform(kin.q_lo, kin.q_hi)
             X_WT = self._target_pose(q_goal)  # the held part touches the target there
-            if self.collision_free(q_goal, X_WT):
+            if self._collision_free(q_goal, X_WT):
                 return q_goal, X_WT
         raise ModelError(f"no collision-free goal configuration in {tries} samples")
 
@@ -515,8 +616,9 @@ class WalkoutWorker:
         """(q_start, q_goal, X_WT) for an online walkout from an execution's arm angles q
         [rad] towards the target site's pose X_WS: q' by IK near q, with the held site on
         X_WS at its nearest allowed rotation, and a goal set from the start (screw's) from q."""
-        q = np.asarray(q, dtype=float)
         kin = self.kinematics
+        q = kin.joints(q)
+        X_WS = _checked_pose(X_WS, "the target site's pose X_WS")
         R_WF = self.site_pose(q).rotation().matrix()
         X_goal = RigidTransform(FrameGoal(X_WS.GetAsMatrix4(), self.task.angles).nearest(R_WF))
         q_goal = kin.solve_ik(X_goal.multiply(self.X_GF.inverse()), q)
@@ -535,6 +637,7 @@ class WalkoutWorker:
     def goals(self, q_start: np.ndarray, q_goal: np.ndarray) -> dict:
         """Each controller's goal: the site pose at q' with the connection's symmetry about
         its axis (a FrameGoal), or the joint angle of q'."""
+        q_goal = self.kinematics.joints(q_goal, "q_goal")
         X = FrameGoal(self.site_pose(q_goal).GetAsMatrix4(), self.task.angles)
         goals = {}
         for name, c in self.controllers.items():
@@ -549,11 +652,19 @@ class WalkoutWorker:
         """One walkout of `composition`; `start` = (q_start, q_goal, X_WT) overrides sampling.
         A `path` list (dynamic only) receives the arm's angles [rad] at every update instant.
 
-        Never raises: a failure inside the walkout is recorded as outcome `failed`.
+        A fault inside the walkout (`is_walkout_fault`: no collision-free sample, a solver
+        failure, a composition the action does not allow, ...) is recorded as outcome
+        `failed`. A bug raises, with the walkout named in a note: the run must not count
+        it as an outcome. So does bad input: a `start` that is not two finite joint vectors
+        and a finite pose, or a `path` that is no list or on a kinematic walkout.
         """
         composition = Composition.parse(composition)
         label = composition.label
         wseed = walkout_seed(seed, label, index)
+        if start is not None:
+            start = self._checked_start(start)
+        if path is not None and not (isinstance(path, list) and self.config.fidelity == "dynamic"):
+            raise ControllerError("a path is a list, recorded by dynamic walkouts only")
         started = time.perf_counter()
         try:
             composition.validate_for(self.allowed)
@@ -575,12 +686,28 @@ class WalkoutWorker:
                 label, index, wseed, outcome, progress.phi_start, progress.phi,
                 progress.updates, time.perf_counter() - started,
             )  # fmt: skip
-        except Exception as e:  # a worker fault is a failed walkout, not a crashed run
+        except Exception as e:  # a fault is a failed walkout; a bug ends the run
+            if not is_walkout_fault(e):
+                e.add_note(f"in walkout {index} of {label} (walkout seed {wseed})")
+                raise
             error = f"{type(e).__name__}: {e}".splitlines()[0]
             return WalkoutResult(
                 label, index, wseed, Outcome.FAILED, math.nan, math.nan, 0,
                 time.perf_counter() - started, error or traceback.format_exc(limit=1),
             )  # fmt: skip
+
+    def _checked_start(self, start):
+        """A given start (q_start, q_goal, X_WT) with q as float vectors and X_WT as a
+        RigidTransform, or a ControllerError (Drake aborts on NaN or misshapen positions)."""
+        try:
+            q_start, q_goal, X_WT = start
+        except (TypeError, ValueError):
+            raise ControllerError(
+                "a walkout start is (q_start, q_goal, X_WT): two joint vectors [rad] and a pose"
+            ) from None
+        kin = self.kinematics
+        q_start, q_goal = kin.joints(q_start, "q_start"), kin.joints(q_goal, "q_goal")
+        return q_start, q_goal, _checked_pose(X_WT, "a start's target pose X_WT")
 
     def _run_kinematic(self, composition: Composition, q_start, goals) -> Progress:
         """Integrate the composed command with perfect tracking; no dynamics, no contact."""
@@ -628,7 +755,7 @@ class WalkoutWorker:
         context.SetTime(0.0)
         d.plant.SetPositions(run.plant_context, d.arm, q_start)
         d.plant.SetVelocities(run.plant_context, d.arm, np.zeros(len(q_start)))
-        d.set_target_pose(run.plant_context, X_WT)
+        d._set_target_pose(run.plant_context, X_WT)
         d.set_goals(context, goals)
         composer, steps = d.composer, self.config.steps
         period = composer.period

@@ -42,13 +42,21 @@ import math
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem, ValueProducer
+from pydrake.systems.framework import (
+    BasicVector,
+    Context_,
+    EventStatus,
+    LeafSystem,
+    ValueProducer,
+)
 
 from ccb.composer import CompiledUpdate, Composer, ComposerSettings, Progress
 from ccb.composition import Composition
-from ccb.controllers import FrameGoal, TaskStep
+from ccb.controllers import Controller, FrameGoal, TaskStep, _is_finite
 from ccb.errors import ControllerError
 from ccb.systems.kinematics import ArmKinematics
+
+_CONTEXT = Context_[float]
 
 
 class NullspaceComposition(LeafSystem):
@@ -67,16 +75,24 @@ class NullspaceComposition(LeafSystem):
         simulation (`EventStatus.ReachedTermination`) at the update that finishes the run:
         met, bad progress, or `end_after` updates made (a walkout's early stop)."""
         super().__init__()
+        if not isinstance(composition, Composition):
+            raise ControllerError(f"a composition system needs a Composition, not {composition!r}")
+        if not isinstance(kinematics, ArmKinematics):
+            raise ControllerError(f"a composition system needs ArmKinematics, not {kinematics!r}")
+        if settings is not None and not isinstance(settings, ComposerSettings):
+            raise ControllerError(f"settings must be ComposerSettings, not {settings!r}")
         settings = settings or ComposerSettings()
         if not 1 <= len(composition) <= 4:
             raise ControllerError("a composition holds 1 to 4 controllers")
+        if isinstance(end_after, bool) or not isinstance(end_after, int) or end_after < 0:
+            raise ControllerError(f"end_after must be an integer >= 0, not {end_after!r}")
         period = settings.period
         if not (math.isfinite(period) and period > 0):
             raise ControllerError(f"the update period must be positive, not {period!r}")
         self.set_name(f"composition[{composition.label}]")
         self.composition = composition
         self.period = period
-        if not (math.isfinite(plant_time_step) and 0 <= plant_time_step <= period):
+        if not (_is_finite(plant_time_step) and 0 <= plant_time_step <= period):
             raise ControllerError(
                 f"the plant time step must be in [0, {period!r}] s, not {plant_time_step!r}"
             )
@@ -219,6 +235,8 @@ class NullspaceComposition(LeafSystem):
 
     def status(self, context) -> dict:
         """The composition's standing in a (sub)context: φ_a, met, bad_progress, updates."""
+        if not isinstance(context, _CONTEXT):  # Drake aborts on None
+            raise ControllerError(f"status needs a Drake Context, not {context!r}")
         x = self.GetMyContextFromRoot(context).get_discrete_state_vector().value()
         return {
             "phi": float(x[self._PHI]),
@@ -256,7 +274,14 @@ class CompiledComposition(NullspaceComposition):
     ):
         """`controllers`: name -> Controller, for every name of the composition; the rest
         as NullspaceComposition's."""
+        if not isinstance(composition, Composition):
+            raise ControllerError(f"a composition system needs a Composition, not {composition!r}")
+        missing = [name for name in composition.priority if name not in controllers]
+        if missing:
+            raise ControllerError(f"no controller named {', '.join(map(repr, missing))}")
         self._controllers = [controllers[name] for name in composition.priority]
+        if not all(isinstance(c, Controller) for c in self._controllers):
+            raise ControllerError("a composition's controllers are Controllers")
         if not CompiledUpdate.supports(self._controllers):
             raise ControllerError(
                 f"composition {composition.label} has a controller without a compiled task; "

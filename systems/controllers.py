@@ -16,11 +16,14 @@ import math
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import BasicVector, Context_, LeafSystem
 
 from ccb.controllers import Controller, FrameGoal, TaskStep
+from ccb.errors import ControllerError
 from ccb.nullspace import damped_pinv
 from ccb.systems.kinematics import ArmKinematics
+
+_CONTEXT = Context_[float]
 
 
 class ControllerSystem(LeafSystem):
@@ -28,6 +31,12 @@ class ControllerSystem(LeafSystem):
 
     def __init__(self, name: str, controller: Controller, kinematics: ArmKinematics):
         super().__init__()
+        if not isinstance(name, str) or not name:
+            raise ControllerError(f"a controller system needs a name, not {name!r}")
+        if not isinstance(controller, Controller):
+            raise ControllerError(f"a controller system wraps a Controller, not {controller!r}")
+        if not isinstance(kinematics, ArmKinematics):
+            raise ControllerError(f"a controller system needs ArmKinematics, not {kinematics!r}")
         self.set_name(name)
         self.controller = controller
         self._kin = kinematics
@@ -64,6 +73,8 @@ class ControllerSystem(LeafSystem):
 
     def task(self, context) -> TaskStep:
         """This controller's TaskStep in its (sub)context."""
+        if not isinstance(context, _CONTEXT):  # Drake aborts on None
+            raise ControllerError(f"a task is evaluated in a Drake Context, not {context!r}")
         return self._task.Eval(context)
 
     def _calc_command(self, context, output: BasicVector) -> None:

@@ -17,12 +17,21 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.tree import JacobianWrtVariable
 
 from ccb import chain_kernel
-from ccb.controllers import FrameState
+from ccb.controllers import FrameState, _array, _is_finite
 from ccb.errors import ControllerError, ModelError
 from ccb.models.baxter import baxter_control_plant, gripper_frame_name
 
 IK_LIMIT_MARGIN = 0.15  # [rad] an IK solution keeps from every joint limit
 CHAIN_TOLERANCE = 1e-9  # [m, rad] the compiled chain's largest allowed difference from Drake's
+
+
+def _pose(X, what: str) -> RigidTransform:
+    """`X` if it is a finite RigidTransform, else a ControllerError naming `what`."""
+    if not isinstance(X, RigidTransform):
+        raise ControllerError(f"{what} must be a RigidTransform, not {X!r}")
+    if not np.isfinite(X.GetAsMatrix4()).all():
+        raise ControllerError(f"{what} contains NaN or infinite values")
+    return X
 
 
 def _as_slice(index: np.ndarray):
@@ -70,7 +79,11 @@ class ArmKinematics:
 
     def check_reachable(self, p_WF: np.ndarray, X_GF: RigidTransform) -> None:
         """Raise ControllerError when F cannot reach p_WF [m] for any arm configuration."""
-        distance = float(np.linalg.norm(np.asarray(p_WF) - self.p_WShoulder))
+        p_WF = _array(p_WF, "a goal position")
+        if p_WF.shape != (3,):
+            raise ControllerError(f"a goal position is (x, y, z) [m], not of shape {p_WF.shape}")
+        X_GF = _pose(X_GF, "X_GF")
+        distance = float(np.linalg.norm(p_WF - self.p_WShoulder))
         limit = self.reach + float(np.linalg.norm(X_GF.translation()))
         if not np.all(np.isfinite(p_WF)) or distance > limit:
             raise ControllerError(
@@ -89,6 +102,20 @@ class ArmKinematics:
         """The arm's joints (7)."""
         return len(self._q_index)
 
+    def joints(self, q, what: str = "the arm angles", finite: bool = True) -> np.ndarray:
+        """`q` as a float vector of this arm's joint angles [rad], or a ControllerError: of
+        another size, not numbers, or (when `finite`) NaN or infinite. Drake aborts on such
+        positions, so every public entry that hands q to the plant checks it here."""
+        q = _array(q, what)
+        if q.shape != (self.num_joints,):
+            raise ControllerError(
+                f"{what} must be the {self.side} arm's {self.num_joints} joint angles [rad], "
+                f"not of shape {q.shape}"
+            )
+        if finite and not np.isfinite(q).all():
+            raise ControllerError(f"{what} must be finite, not {q.tolist()}")
+        return q
+
     def _set(self, q: np.ndarray) -> None:
         """Put the plant's arm at q [rad] (for the Drake queries: poses, IK)."""
         self._q[self._q_at] = q
@@ -96,18 +123,21 @@ class ArmKinematics:
 
     def gripper_pose(self, q: np.ndarray) -> RigidTransform:
         """X_WG of the gripper frame at arm angles q [rad]."""
-        if not np.isfinite(q).all():
-            raise ControllerError("arm angles contain NaN or infinite values")
-        self._set(q)
+        self._set(self.joints(q))
         return self._gripper.CalcPoseInWorld(self._context)
 
     def frame_state(self, q: np.ndarray, X_GF: RigidTransform) -> FrameState:
         """Pose and spatial Jacobian (rows [ω; v], arm columns) of frame F = G X_GF.
 
         A NaN or infinite q gives an all-NaN state (Drake refuses such positions), which
-        the controllers pass on and the composer turns into no step.
+        the controllers pass on and the composer turns into no step. A q of another size
+        or an X_GF that is no RigidTransform is a ControllerError.
         """
         q = np.asarray(q, dtype=float)
+        if q.shape != (self.num_joints,):
+            q = self.joints(q, finite=False)
+        if not isinstance(X_GF, RigidTransform):
+            raise ControllerError(f"X_GF must be a RigidTransform, not {X_GF!r}")
         key = q.tobytes()
         if key != self._memo_key or self._memo_q is None:
             if not math.isfinite(q @ q):
@@ -176,6 +206,17 @@ class ArmKinematics:
         """
         from ccb.models.baxter import NEUTRAL_ARM_Q
 
+        X_WG = _pose(X_WG, "the IK goal X_WG")
+        q_seed = self.joints(q_seed, "the IK seed")
+        if (
+            not (
+                isinstance(tol, tuple | list) and len(tol) == 2 and all(_is_finite(t) for t in tol)
+            )
+            or min(tol) <= 0
+        ):
+            raise ControllerError(f"IK tolerances are ([m], [rad]) > 0, not {tol!r}")
+        if isinstance(tries, bool) or not isinstance(tries, int) or tries < 1:
+            raise ControllerError(f"IK tries must be a positive integer, not {tries!r}")
         rng = np.random.default_rng(0)
         inside = np.clip(q_seed, self.q_lo + IK_LIMIT_MARGIN, self.q_hi - IK_LIMIT_MARGIN)
         starts = [inside, np.array(NEUTRAL_ARM_Q)]

@@ -37,7 +37,8 @@ from pydrake.systems.framework import BasicVector, EventStatus, InputPortIndex, 
 
 from ccb.composition import Composition
 from ccb.connection import CCB, check_connection
-from ccb.controllers import FrameGoal, JointController, controllers_from_basis
+from ccb.controllers import FrameGoal, JointController, _is_finite, controllers_from_basis
+from ccb.errors import ControllerError
 from ccb.models.baxter import FINGER_OPEN, arm_joint_names, finger_opening_for
 
 JOINT = Composition(("joint",))  # moves: to an IK solution, in joint space
@@ -70,6 +71,25 @@ class SupervisorSettings:
     max_connect_attempts: int = 3
     max_pickups: int = 3  # per part: the first pick-up and the recoveries
     retry: str = "same"  # after a failed connect: "same" composition or "next" best
+
+    def __post_init__(self):
+        """Raise ControllerError on the first setting of the wrong type or out of range:
+        times [s] and the grasp tolerance [m] positive, distances [m] >= 0, counts
+        positive integers, retry "same" or "next"."""
+        for name in ("period", "move_timeout", "gripper_time", "grasp_tolerance"):
+            if not (_is_finite(value := getattr(self, name)) and value > 0):
+                raise ControllerError(f"the supervisor's {name} must be positive, not {value!r}")
+        for name in ("pre_grasp", "lift", "ready", "transit", "clearance", "retreat"):
+            if not (_is_finite(value := getattr(self, name)) and value >= 0):
+                raise ControllerError(f"the supervisor's {name} must be >= 0 m, not {value!r}")
+        for name in ("compose_updates", "approach_steps", "max_connect_attempts", "max_pickups"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ControllerError(
+                    f"the supervisor's {name} must be a positive integer, not {value!r}"
+                )
+        if self.retry not in ("same", "next"):
+            raise ControllerError(f"unknown retry {self.retry!r}; choose same or next")
 
 
 @dataclass

@@ -189,7 +189,7 @@ def test_controllers_report_potentials_and_convergence():
         (lambda: Composition.parse("pos ◁ pos"), "repeats"),
         (lambda: Composition.parse("screw ◁ pos").validate_for({"pos", "rot"}), "screw"),
         (lambda: PositionController(tolerance=-1.0), "positive"),
-        (lambda: ScrewController(theta=7.0).goal_from(0.0, -3.059, 3.059), "limits"),
+        (lambda: ScrewController(theta=6.2).goal_from(0.0, -3.059, 3.059), "limits"),
         (lambda: KIN.check_reachable(np.array([3.0, 0.0, 1.0]), X_GF), "outside"),
         (lambda: KIN.check_reachable(np.array([np.nan, 0.0, 1.0]), X_GF), "outside"),
     ],
