@@ -7,42 +7,24 @@ the shipped table for it.
 """
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from clitools import ccb, refused
 
-import ccb
 from ccb.basis import default_basis
 from ccb.errors import EstimatesError
-from ccb.estimates import EstimateTable, load_estimates
+from ccb.estimates import EstimateTable, default_estimates_path, load_estimates
 
 
 def shipped(action: str) -> dict:
-    return json.loads((Path(ccb.__file__).parent / "data" / f"estimates_{action}.json").read_text())
-
-
-def ccb_cli(*args, cwd):
-    return subprocess.run(
-        [sys.executable, "-m", "ccb.cli", *args], capture_output=True, text=True, timeout=300,
-        cwd=cwd,
-    )  # fmt: skip
-
-
-def refused(out, *words) -> str:
-    assert out.returncode == 2, out.stderr
-    lines = out.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in out.stderr, out.stderr
-    for word in words:
-        assert word in lines[0], lines[0]
-    return lines[0]
+    return json.loads(default_estimates_path(action, "uniform").read_text())
 
 
 def test_an_insert_table_of_screw_compositions_is_refused_before_any_trial(tmp_path):
     path = tmp_path / "that.json"
     path.write_text(json.dumps({**shipped("screw"), "action": "insert"}))
-    done = ccb_cli("assemble", "swivel_chair", "--quiet", "--estimates", str(path), cwd=tmp_path)
+    done = ccb("assemble", "swivel_chair", "--quiet", "--estimates", str(path), cwd=tmp_path)
     refused(done, "which is not a composition of 'insert'")
     assert list(tmp_path.iterdir()) == [path]  # no trial ran
 
@@ -50,7 +32,7 @@ def test_an_insert_table_of_screw_compositions_is_refused_before_any_trial(tmp_p
 def test_estimates_lacking_an_action_the_task_needs_are_refused(tmp_path):
     path = tmp_path / "insert.json"
     path.write_text(json.dumps(shipped("insert")))
-    done = ccb_cli("assemble", "table", "--quiet", "--estimates", str(path), cwd=tmp_path)
+    done = ccb("assemble", "table", "--quiet", "--estimates", str(path), cwd=tmp_path)
     refused(done, "have no table for 'screw', which the task needs")
 
 

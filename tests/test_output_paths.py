@@ -15,28 +15,13 @@ import time
 from pathlib import Path
 
 import pytest
+from clitools import ccb, refused
 
 import ccb as ccb_module
 from ccb.errors import CcbError
 from ccb.io import atomic_write_text, check_outputs
 
 KINEMATIC = ("--fidelity", "kinematic", "--steps", "20", "--workers", "1", "--quiet")
-
-
-def ccb(*args, timeout=300, **kw):
-    return subprocess.run(
-        [sys.executable, "-m", "ccb.cli", *args], capture_output=True, text=True,
-        timeout=timeout, **kw,
-    )  # fmt: skip
-
-
-def refused(out, *words) -> str:
-    assert out.returncode == 2, out.stderr
-    lines = out.stderr.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in out.stderr, out.stderr
-    for word in words:
-        assert word in lines[0], lines[0]
-    return lines[0]
 
 
 @pytest.mark.parametrize(

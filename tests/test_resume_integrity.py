@@ -13,6 +13,7 @@ import sys
 import time
 
 import pytest
+from clitools import ccb, refused
 
 from ccb.errors import EstimatesError, ExecutionError
 from ccb.estimates import walkout_seed
@@ -20,20 +21,6 @@ from ccb.estimators import checkpoint_header, open_checkpoint, read_checkpoint
 from ccb.io import RunLog, lock_path
 
 KINEMATIC = ("--fidelity", "kinematic", "--steps", "40", "--workers", "1", "--quiet")
-
-
-def ccb(*args, timeout=300):
-    return subprocess.run(
-        [sys.executable, "-m", "ccb.cli", *args], capture_output=True, text=True, timeout=timeout
-    )
-
-
-def one_line(out) -> str:
-    assert out.returncode == 2, out.stderr
-    assert "Traceback" not in out.stderr
-    lines = out.stderr.strip().splitlines()
-    assert len(lines) == 1, out.stderr
-    return lines[0]
 
 
 def header(seed=0, n=2):
@@ -64,7 +51,7 @@ def test_a_second_writer_fails_at_once_naming_the_process_that_holds_the_run(tmp
             done = ccb(
                 "estimate", "insert", "--walkouts", "2", *KINEMATIC, "--out", str(out), *extra
             )
-            line = one_line(done)
+            line = refused(done)
             assert f"is in use by process {os.getpid()}" in line
         assert not out.exists()  # nothing was written by the refused run
     assert not lock_path(log.path).exists()  # closing removes the lock
@@ -87,7 +74,7 @@ def test_two_ccb_processes_on_one_out_the_second_is_refused(tmp_path):
             time.sleep(0.05)
         assert first.poll() is None, "the first run ended before the second could start"
         second = ccb(*args, "--seed", "0", "--quiet", "--out", str(out))
-        assert f"is in use by process {first.pid}" in one_line(second)
+        assert f"is in use by process {first.pid}" in refused(second)
         assert first.wait(timeout=300) == 0, first.stderr.read()
     finally:
         first.kill()
@@ -103,7 +90,7 @@ def test_a_trials_file_in_use_is_refused_before_any_trial(tmp_path):
                 what="trials file") as log:  # fmt: skip
         log.open()
         done = ccb("assemble", "table", "--quiet", "--json", str(tmp_path / "t.json"))
-        assert f"is in use by process {os.getpid()}" in one_line(done)
+        assert f"is in use by process {os.getpid()}" in refused(done)
 
 
 # ---- a resume takes only its own run's records ---------------------------------------------
@@ -122,7 +109,7 @@ def test_a_resume_refuses_walkouts_another_run_appended(tmp_path):
     ckpt_a.write_text("\n".join([*lines_a[:3], *lines_b[1:3]]) + "\n")
     done = ccb("estimate", "insert", "--walkouts", "2", "--seed", "1", *KINEMATIC,
                "--out", str(a), "--resume")  # fmt: skip
-    assert "line 4 belongs to another run" in one_line(done)
+    assert "line 4 belongs to another run" in refused(done)
     # the walkouts of this run alone resume
     ckpt_a.write_text("\n".join(lines_a[:3]) + "\n")
     done = ccb("estimate", "insert", "--walkouts", "2", "--seed", "1", *KINEMATIC,
