@@ -149,6 +149,8 @@ def test_a_walkout_time_step_or_horizon_out_of_range_is_refused(field, value, me
         (["station", "--duration", "nan"], "a number in [0.001, 3600], got nan"),
         (["station", "--duration", "1e12"], "a number in [0.001, 3600]"),
         (["estimate", "insert", "--workers", "1000000000000"], "an integer in [1, 1024]"),
+        (["estimate", "insert", "--walkouts", "1000000000000"], "an integer in [1, 1000000]"),
+        (["assemble", "table", "--trials", "1000000000000"], "an integer in [1, 100000]"),
         (["estimate", "insert", "--ready-noise", "1e300"], "a number in [0, 3.14159]"),
         (["estimate", "insert", "--time-step", "1e-9"], "a number in [1e-06, 1]"),
     ],

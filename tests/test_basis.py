@@ -454,3 +454,16 @@ def test_causal_dot_has_preconditions_controllers_and_effects():
 
 def test_to_dot_refuses_other_values():
     fails(r"to_dot draws causal or temporal graphs, not str", lambda: to_dot("insert"))
+
+
+def test_yaml_aliases_are_refused_so_params_cannot_expand():
+    """A "billion laughs" in a controller's params: 9 levels of 9 aliases, refused unread."""
+    levels = ["a0: &a0 [x, x, x, x, x, x, x, x, x]"]
+    levels += [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 9)}]" for i in range(1, 9)]
+    text = "lol:\n" + "".join(f"  {line}\n" for line in levels)
+    text += "controllers:\n  pos: {kind: pos, tolerance: 0.01, params: {gain: *a8}}\n"
+    fails(
+        r"basis YAML is not valid YAML at line 3, column \d+: aliases .* are not allowed",
+        from_yaml,
+        text,
+    )

@@ -44,6 +44,7 @@ KINEMATIC = ("--fidelity", "kinematic", "--steps", "20", "--workers", "1", "--qu
             ["cannot write --json file/x.json", "Not a directory"],
         ),
         (["bench", "--json", "."], ["is a directory"]),
+        (["estimate", "insert", "--json", "file/s.json"], ["cannot write --json file/s.json"]),
         (["estimate", "insert", "--out", "file/t.json"], ["cannot write --out"]),
     ],
 )

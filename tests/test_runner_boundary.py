@@ -11,7 +11,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 
 from ccb.diagrams.runner import estimate, run_walkouts
 from ccb.diagrams.walkout import WalkoutConfig
-from ccb.errors import EstimatesError
+from ccb.errors import CcbError, EstimatesError
 
 Q = [0.1, -0.5, 0.0, 0.8, 0.0, 1.2, 0.0]  # [rad] the arm's 7 joints
 POSE = RigidTransform(RollPitchYaw(0.1, 0.2, 0.3), [0.6, -0.2, 0.8])
@@ -87,3 +87,21 @@ def test_a_good_start_state_still_runs_as_given():
             start=(Q, Q, pose), progress=False,
         )  # fmt: skip
         assert r.error is None
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"time_step": "0.05"}, r"time step \[s\] must be a number"),
+        ({"time_step": 1e-9, "n": 1}, "1 to 1000 plant steps"),
+        ({"ready_noise": 1e300}, r"ready noise \[rad\] must be a number in \[0, 3.14159\]"),
+        ({"n": 10**12}, "at most 1000000"),
+        ({"workers": 10**12}, "at most 1024"),
+        ({"steps": 10**12}, "at most 100000"),
+        ({"seed": 2**64}, "at most"),
+        ({"n": 2.5}, "positive integer"),
+    ],
+)
+def test_an_unbounded_or_mistyped_request_is_refused_before_any_walkout(kwargs, message):
+    with pytest.raises(CcbError, match=message):
+        estimate(None, "insert", progress=False, **kwargs)
