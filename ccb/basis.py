@@ -45,7 +45,7 @@ import yaml
 
 from ccb.composition import MAX_CONTROLLERS, Composition, all_compositions, permutations_of
 from ccb.errors import BasisError
-from ccb.io import load_yaml
+from ccb.io import MAX_YAML_BYTES, load_yaml, read_bounded
 
 STEP_KINDS = ("gripper_open", "gripper_close", "move", "controller", "compose", "connect", "action")
 """Step kinds. ``move`` names a pose target (``pre_grasp``, ``grasp``, ``post_grasp``,
@@ -341,12 +341,14 @@ class CausalControlBasis:
         (by subset size, then declaration order; subsets of at most 4, as compositions allow)."""
         if action is None:
             return tuple(all_compositions(self.controller_names))
+        if not isinstance(action, str):
+            raise BasisError(f"an action is named by a string, not {action!r}.")
         if action in self._index["action"]:
             return tuple(permutations_of(self.slot_graph(action).controllers))
         if action in self._index["causal graph"]:
             return tuple(permutations_of(self.causal(action).controllers))
-        known = ", ".join([*self._index["action"], *self._index["causal graph"]]) or "none"
-        raise BasisError(f"unknown action {action!r}; the basis has {known}.")
+        known = ", ".join(dict.fromkeys([*self._index["action"], *self._index["causal graph"]]))
+        raise BasisError(f"unknown action {action!r}; the basis has {known or 'none'}.")
 
     # ---- drawing -----------------------------------------------------------------------------
 
@@ -535,11 +537,12 @@ def _read_source(source: str | os.PathLike[str]) -> tuple[str, str]:
         return source, "basis YAML"
     path = Path(source)
     try:
-        return path.read_text("utf-8"), f"basis file {path}"
+        return read_bounded(path, MAX_YAML_BYTES).decode("utf-8"), f"basis file {path}"
     except FileNotFoundError:
         raise BasisError(f"basis file {path} does not exist.") from None
     except (OSError, UnicodeDecodeError) as e:
-        raise BasisError(f"basis file {path} cannot be read: {e}.") from None
+        why = e.strerror if isinstance(e, OSError) and e.strerror else "it is not UTF-8 text"
+        raise BasisError(f"basis file {path} cannot be read: {why}.") from None
 
 
 def _mapping(obj: Any, where: str, required: Sequence[str] = (), optional: Sequence[str] = ()):

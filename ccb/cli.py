@@ -12,13 +12,13 @@ import sys
 import time
 from pathlib import Path
 
+# Only what starting needs is imported here: a signal before `run` installs its handlers
+# would meet Python's defaults (a traceback, or a silent death).
 from ccb.errors import CcbError, short
-from ccb.estimators import MAX_SEED, MAX_STEPS, MAX_WALKOUTS, MAX_WORKERS, checkpoint_path
-from ccb.io import atomic_write_json, check_outputs, lock_path
 from ccb.malloc import reexec_tuned
 
 EXIT_BAD_INPUT = 2
-STOP_SIGNALS = ("SIGTERM", "SIGHUP")  # handled as SIGINT is: stop the work, keep the results
+STOP_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")  # each stops the work and keeps the results
 
 
 class Stopped(BaseException):
@@ -35,6 +35,15 @@ def _stop(signum, _frame) -> None:
     for name in STOP_SIGNALS:  # once: a second signal must not interrupt the cleanup
         signal.signal(getattr(signal, name), signal.SIG_IGN)
     raise Stopped(signum)
+
+
+def _stopped(signum: int) -> int:
+    """Say how the run stopped; the exit status, 128 + the signal."""
+    for name in STOP_SIGNALS:
+        signal.signal(getattr(signal, name), signal.SIG_IGN)
+    said = "interrupted" if signum == signal.SIGINT else f"stopped by {signal.Signals(signum).name}"
+    _say(f"ccb: {said}")
+    return 128 + signum
 
 
 class _Parser(argparse.ArgumentParser):
@@ -84,10 +93,28 @@ def _path(text: str) -> Path:
     return Path(text)
 
 
-_seed = _integer(0, MAX_SEED, "a non-negative integer below 2**63")
-_walkouts = _integer(1, MAX_WALKOUTS)
-_steps = _integer(1, MAX_STEPS)
-_workers = _integer(1, MAX_WORKERS)
+def _seed(text: str) -> int:
+    from ccb.estimators import MAX_SEED
+
+    return _integer(0, MAX_SEED, "a non-negative integer below 2**63")(text)
+
+
+def _walkouts(text: str) -> int:
+    from ccb.estimators import MAX_WALKOUTS
+
+    return _integer(1, MAX_WALKOUTS)(text)
+
+
+def _steps(text: str) -> int:
+    from ccb.estimators import MAX_STEPS
+
+    return _integer(1, MAX_STEPS)(text)
+
+
+def _workers(text: str) -> int:
+    from ccb.estimators import MAX_WORKERS
+
+    return _integer(1, MAX_WORKERS)(text)
 
 
 def _add_station(sub) -> None:
@@ -191,6 +218,7 @@ def _add_estimate(sub) -> None:
 def _run_estimate(args) -> dict:
     from ccb.diagrams.runner import estimate
     from ccb.estimates import format_table
+    from ccb.estimators import checkpoint_path
 
     if args.resume and args.out is None:
         raise CcbError("--resume needs --out: the checkpoint lives beside the table")
@@ -358,6 +386,9 @@ def _trials_path(args) -> Path:
 def _check_files(args) -> None:
     """Every file the verb will write, by the flag that names it, checked before any work
     starts (`ccb.io.check_outputs`), also against the files it reads."""
+    from ccb.estimators import checkpoint_path
+    from ccb.io import check_outputs, lock_path
+
     outputs: dict[str, Path | None] = {}
     if getattr(args, "out", None) is not None:
         if args.out.exists() and not args.out.is_file():
@@ -368,6 +399,8 @@ def _check_files(args) -> None:
         outputs |= {"--out": args.out, "the checkpoint": checkpoint}
         outputs["the checkpoint's lock"] = lock_path(checkpoint)
     if args.verb == "assemble":
+        if args.json is not None and not args.json.name:  # ".", "/": no trials file beside it
+            raise CcbError(f"--json {args.json} is a directory, not a file.")
         trials = _trials_path(args)
         outputs |= {"the trials file": trials, "the trials file's lock": lock_path(trials)}
     outputs |= {"--json": getattr(args, "json", None), "--record": getattr(args, "record", None)}
@@ -404,34 +437,71 @@ def main(argv: list[str] | None = None) -> int:
         if getattr(args, "json", None) and report is not None:
             report.setdefault("wall_s", time.perf_counter() - started)
             try:
+                from ccb.io import atomic_write_json
+
                 atomic_write_json(args.json, report)
             except OSError as e:
                 raise CcbError(f"cannot write {args.json}: {e.strerror or e}") from None
         return 0
     except CcbError as e:
-        print(f"ccb: error: {e}", file=sys.stderr)
+        _say(f"ccb: error: {e}")
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print("ccb: interrupted", file=sys.stderr)
-        return 128 + signal.SIGINT
+    except KeyboardInterrupt:  # main() called without run()'s handlers
+        return _stopped(signal.SIGINT)
     except Stopped as e:
-        print(f"ccb: stopped by {e}", file=sys.stderr)
-        return 128 + e.signum
+        return _stopped(e.signum)
     except BrokenPipeError:  # `ccb plan table | head`: the reader left; nothing to report
         sys.stderr.close()
         return 0
     except OSError as e:  # a file the user named cannot be read or written (--record PATH)
         where = f" {e.filename}" if e.filename else ""
-        print(f"ccb: error: {short(f'cannot access{where}: {e.strerror or e}')}", file=sys.stderr)
+        _say(f"ccb: error: {short(f'cannot access{where}: {e.strerror or e}')}")
         return EXIT_BAD_INPUT
+    except Exception as e:  # a stop signal that a library turned into its own error
+        stop = _stop_in(e)  # (pydrake's "ImportError: initialization failed")
+        if stop is None:
+            raise
+        return _stopped(stop)
+
+
+def _stop_in(error: BaseException) -> int | None:
+    """The signal of a `Stopped` (or KeyboardInterrupt) in `error`'s chain of causes, or None."""
+    seen = set()
+    while error is not None and id(error) not in seen:
+        seen.add(id(error))
+        if isinstance(error, Stopped):
+            return error.signum
+        if isinstance(error, KeyboardInterrupt):
+            return signal.SIGINT
+        error = error.__cause__ or error.__context__
+    return None
+
+
+def _say(line: str) -> None:
+    """One line on stderr, if stderr can take it (a full or closed stderr must not turn an
+    exit status 2 into a traceback)."""
+    try:
+        print(line, file=sys.stderr)
+    except (OSError, ValueError):
+        pass
 
 
 def run() -> None:
     """The ``ccb`` command: `main`, in a process with malloc tuned for Drake (`ccb.malloc`)."""
-    reexec_tuned()
-    for name in STOP_SIGNALS:
-        signal.signal(getattr(signal, name), _stop)
-    sys.exit(main())
+    for name in STOP_SIGNALS:  # first: a signal from here on gets its one line
+        if signal.getsignal(getattr(signal, name)) is not signal.SIG_IGN:  # nohup's stays
+            signal.signal(getattr(signal, name), _stop)
+    stops = {getattr(signal, name) for name in STOP_SIGNALS}
+    try:
+        # Blocked across the re-execution (a blocked signal stays pending through exec,
+        # where a handled one would meet the new process's defaults), delivered after it.
+        signal.pthread_sigmask(signal.SIG_BLOCK, stops)
+        reexec_tuned()
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, stops)
+        code = main()
+    except Stopped as e:  # before main() took over, or while it returned
+        code = _stopped(e.signum)
+    sys.exit(code)
 
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ccb import nullspace_kernel, task_kernel
-from ccb.controllers import TaskStep, _array, _is_finite
+from ccb.controllers import TaskStep, _array, _is_finite, check_task_steps
 from ccb.errors import ControllerError
 from ccb.nullspace import (
     DEFAULT_DAMPING,
@@ -106,14 +106,22 @@ class Composer:
         if settings is not None and not isinstance(settings, ComposerSettings):
             raise ControllerError(f"composer settings are ComposerSettings, not {settings!r}")
         self.settings = s = settings or ComposerSettings()
-        self.q_lo, self.q_hi = _vector(q_lo, "q_lo"), _vector(q_hi, "q_hi")
-        self.v_max = _array(v_max, "v_max")
+        self.q_lo = _vector(_array(q_lo, "q_lo"), "q_lo")
+        self.q_hi = _vector(_array(q_hi, "q_hi"), "q_hi")
+        v_max = _array(v_max, "v_max")
         n = len(self.q_lo)
-        if not 1 <= n == len(self.q_hi) or self.v_max.shape not in ((), (n,)):
+        if v_max.size == 1 and v_max.ndim <= 1:  # one for all joints
+            v_max = np.full(n, v_max.item())
+        self.v_max = v_max
+        if not 1 <= n == len(self.q_hi) or self.v_max.shape != (n,):
             raise ControllerError(
                 f"q_lo, q_hi and v_max need one entry a joint, got {self.q_lo.shape}, "
                 f"{self.q_hi.shape} and {self.v_max.shape}"
             )
+        if np.any(self.q_lo > self.q_hi):
+            raise ControllerError(f"q_lo must not exceed q_hi, got {self.q_lo} and {self.q_hi}")
+        if not (np.isfinite(self.v_max).all() and np.all(self.v_max >= 0)):
+            raise ControllerError(f"v_max must be finite and >= 0 rad/s, not {self.v_max}")
         self._n, self._shape = n, (n,)
         self._mid = 0.5 * (self.q_lo + self.q_hi)
         self._half = 0.5 * (self.q_hi - self.q_lo)
@@ -191,8 +199,9 @@ class Composer:
         q_cmd = self.joints(q_cmd, "q_cmd")
         self._check_progress(progress)
         steps = list(steps)
-        if not steps or not all(isinstance(t, TaskStep) for t in steps):
+        if not steps:
             raise ControllerError("a composer composes one TaskStep or more, in priority order")
+        check_task_steps(steps, self._n)
         phi = float(sum(t.normalized for t in steps))
         met = all(t.met for t in steps)
         composed = None

@@ -35,7 +35,7 @@ class Composition:
                 f"Composition takes a tuple of names; use Composition.parse({self.priority!r})."
             )
         if not isinstance(self.priority, tuple):
-            object.__setattr__(self, "priority", tuple(self.priority))
+            object.__setattr__(self, "priority", _ordered(self.priority, "Composition"))
         _check_strings(self.priority)
         _check_names(self.priority, what=f"composition '{SEPARATOR.join(reversed(self.priority))}'")
 
@@ -67,6 +67,8 @@ class Composition:
 
     def validate_for(self, allowed: Iterable[str]) -> Composition:
         """Check that every controller belongs to ``allowed`` (an action's set); return self."""
+        allowed = _ordered(allowed, "validate_for")
+        _check_strings(allowed)
         allowed = set(allowed)
         unknown = [name for name in self.priority if name not in allowed]
         if unknown:
@@ -119,11 +121,14 @@ def all_compositions(names: Iterable[str], sizes: Iterable[int] | None = None) -
     ]
 
 
-def _ordered(names: Iterable[str]) -> tuple[str, ...]:
+def _ordered(names: Iterable[str], who: str = "a controller set") -> tuple[str, ...]:
     if isinstance(names, str):
         return (names,)
     if isinstance(names, set | frozenset):
+        _check_strings(tuple(names))
         return tuple(sorted(names))
+    if not isinstance(names, Iterable) or isinstance(names, bytes):
+        raise ControllerError(f"{who} takes a sequence of controller names, not {names!r}.")
     return tuple(names)
 
 

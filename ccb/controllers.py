@@ -55,6 +55,31 @@ class TaskStep:
     met: bool
 
 
+class TaskStepError(ControllerError, TypeError):
+    """A controller's `step` returned something other than a TaskStep of the arm's shape:
+    a bug in the controller, which ends a walkout run rather than counting as a failed
+    walkout (`ccb.diagrams.walkout.is_walkout_fault`), yet still a typed ControllerError."""
+
+
+def check_task_steps(steps, n: int) -> None:
+    """Raise TaskStepError unless every one of `steps` is a TaskStep with J of shape (m, n),
+    dx of shape (m,), m >= 1, and a real `normalized` (NaN or infinity is a fault, allowed)."""
+    for k, t in enumerate(steps):
+        if not isinstance(t, TaskStep):
+            raise TaskStepError(
+                f"a composer composes one TaskStep or more, in priority order; step {k} is "
+                f"{type(t).__name__}"
+            )
+        J, dx = np.shape(t.J), np.shape(t.dx)
+        if len(J) != 2 or J[1] != n:
+            got = J[1] if len(J) == 2 else f"shape {J}"
+            raise TaskStepError(f"the tasks' Jacobians need the arm's {n} columns, not {got}")
+        if not J[0] or dx != (J[0],):
+            raise TaskStepError(f"task {k} needs dx of shape ({J[0]},) for its J, not {dx}")
+        if not _is_real(t.normalized):
+            raise TaskStepError(f"task {k}'s normalized φ̃ is a number, not {t.normalized!r}")
+
+
 def _is_real(value) -> bool:
     """Whether `value` is a real number (int, float, a numpy scalar), not a bool."""
     return isinstance(value, numbers.Real) and not isinstance(value, bool | np.bool_)
@@ -448,13 +473,16 @@ def controller_from_spec(spec) -> Controller:
     return make_controller(spec.kind, tolerance=spec.tolerance, **dict(spec.params))
 
 
-def make_controller(kind: str, **params) -> Controller:
+def make_controller(kind: str, /, **params) -> Controller:
     """A controller of a registered kind, with its parameters (tolerance, gain, ...)."""
     try:
         cls = CONTROLLER_KINDS[kind]
     except (KeyError, TypeError):
         known = ", ".join(sorted(CONTROLLER_KINDS))
-        raise ControllerError(f"unknown controller kind {kind!r}; known kinds: {known}") from None
+        raise ControllerError(
+            f"unknown controller kind {kind!r}; known kinds: {known} (a kind must be registered "
+            "at the top level of a module that worker processes import, or run with workers=1)"
+        ) from None
     try:
         return cls(**params)
     except TypeError as e:

@@ -19,6 +19,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import numbers
 import operator
 import os
 import re
@@ -48,9 +49,9 @@ _PHI = ("phi_start", "phi_end")
 def walkout_seed(seed: int, composition_label: str, index: int) -> int:
     """A stable seed in [0, 2⁶³) for walkout ``index`` of a composition, from sha256 (never
     Python's salted ``hash``), so every walkout draws the same stream on any worker count."""
-    if isinstance(seed, bool) or not isinstance(seed, int) or not isinstance(index, int):
+    if any(isinstance(x, bool) or not isinstance(x, numbers.Integral) for x in (seed, index)):
         raise EstimatesError(f"walkout_seed needs integer seed and index, got {seed!r}, {index!r}.")
-    key = json.dumps([seed, composition_label, index], ensure_ascii=False).encode()
+    key = json.dumps([int(seed), composition_label, int(index)], ensure_ascii=False).encode()
     return int.from_bytes(hashlib.sha256(key).digest()[:8], "big") >> 1
 
 
@@ -357,6 +358,8 @@ class EstimateTable:
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write atomically: a temporary file beside ``path``, fsynced, then renamed over it,
         so a crash never leaves a half-written table in place of a good one."""
+        if not isinstance(path, str | os.PathLike):
+            raise EstimatesError(f"estimates are saved to a path, not {path!r}.")
         text = self.to_json()
         try:
             return atomic_write_text(path, text)
@@ -393,6 +396,10 @@ class EstimateTable:
         another ccb major.minor version, and, when given, another ``action`` or ``robot``
         (``"<robot>/<arm>"``), or another ``basis``: its hash, and compositions that are not
         exactly the action space the basis gives the table's action."""
+        if not isinstance(path, str | os.PathLike):
+            raise EstimatesError(f"an estimates file is a path, not {path!r}.")
+        if basis is not None and not isinstance(getattr(basis, "hash", None), str):
+            raise EstimatesError(f"the basis must be a CausalControlBasis, not {basis!r}.")
         path = Path(path)
         try:
             data = json.loads(read_bounded(path, MAX_TABLE_BYTES).decode("utf-8"))
@@ -405,6 +412,8 @@ class EstimateTable:
             ) from None
         except RecursionError:
             raise EstimatesError(f"estimates file {path} is nested too deeply.") from None
+        except ValueError as e:  # an integer of more than 4300 digits
+            raise EstimatesError(f"estimates file {path} holds a bad number: {e}.") from None
         except (OSError, UnicodeDecodeError) as e:
             why = e.strerror if isinstance(e, OSError) and e.strerror else type(e).__name__
             raise EstimatesError(f"estimates file {path} cannot be read: {why}.") from None

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -41,28 +42,38 @@ MAX_SEED = 2**63 - 1
 CHECKPOINT_FORMAT = "ccb walkout checkpoint 2"  # 2: each walkout carries its run id
 
 
+def _integer(value: Any) -> int | None:
+    """`value` as an int if it is an integer (numpy's too), never a bool; else None."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        return None
+    return int(value)
+
+
 def positive_int(value: Any, what: str, high: int | None = None) -> int:
     """``value`` if it is an integer in [1, high], else EstimatesError naming ``what``."""
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+    number = _integer(value)
+    if number is None or number < 1:
         raise EstimatesError(f"{what} must be a positive integer, not {value!r}.")
-    if high is not None and value > high:
-        raise EstimatesError(f"{what} must be at most {high}, not {value}.")
-    return value
+    if high is not None and number > high:
+        raise EstimatesError(f"{what} must be at most {high}, not {number}.")
+    return number
 
 
 def non_negative_int(value: Any, what: str, high: int | None = MAX_SEED) -> int:
     """``value`` if it is an integer in [0, high], else EstimatesError naming ``what``."""
-    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+    number = _integer(value)
+    if number is None or number < 0:
         raise EstimatesError(f"{what} must be a non-negative integer, not {value!r}.")
-    if high is not None and value > high:
-        raise EstimatesError(f"{what} must be at most {high}, not {value}.")
-    return value
+    if high is not None and number > high:
+        raise EstimatesError(f"{what} must be at most {high}, not {number}.")
+    return number
 
 
 def real(value: Any, what: str, low: float, high: float) -> float:
-    """``value`` if it is a real number in [low, high] (not a bool, a string or NaN), else
-    EstimatesError naming ``what``."""
-    if isinstance(value, bool) or not isinstance(value, int | float) or not low <= value <= high:
+    """``value`` if it is a real number in [low, high] (numpy's too; not a bool, a string or
+    NaN), else EstimatesError naming ``what``."""
+    ok = isinstance(value, numbers.Real) and not isinstance(value, bool)
+    if not ok or not low <= value <= high:
         raise EstimatesError(f"{what} must be a number in [{low:g}, {high:g}], not {value!r}.")
     return float(value)
 

@@ -152,8 +152,13 @@ def _probe(path: Path, kind: str) -> None:
 
 
 def read_bounded(path: str | Path, limit: int) -> bytes:
-    """The bytes of the file at `path`, OSError(EFBIG) past `limit` bytes: read one byte
-    beyond the bound, since /dev/zero and pipes report a size of 0."""
+    """The bytes of the regular file at `path`; OSError for anything else (a FIFO, which
+    would wait for a writer; /dev/zero) and past `limit` bytes (read one byte beyond)."""
+    mode = os.stat(path).st_mode
+    if stat.S_ISDIR(mode):
+        raise IsADirectoryError(errno.EISDIR, os.strerror(errno.EISDIR), str(path))
+    if not stat.S_ISREG(mode):  # opening a FIFO would wait for a writer
+        raise OSError(errno.EINVAL, "not a regular file", str(path))
     with open(path, "rb") as f:
         data = f.read(limit + 1)
     if len(data) > limit:
@@ -211,6 +216,7 @@ def read_records(path: str | Path, error: type[Exception], what: str, header=Non
 # ---- YAML -------------------------------------------------------------------------------
 
 MAX_YAML_BYTES = 1 << 20  # [bytes] a scenario, basis, furniture or goal scene is a few KB
+MAX_DIGITS = 100  # an integer longer than this is no seed, count or size
 
 
 class _SafeLoader(yaml.SafeLoader):
@@ -224,6 +230,13 @@ class _SafeLoader(yaml.SafeLoader):
                 None, None, "aliases (*name) are not allowed", self.peek_event().start_mark
             )
         return super().compose_node(parent, index)
+
+    def construct_yaml_int(self, node):
+        if len(node.value) > MAX_DIGITS:  # Python refuses such decimals, and prints no hex
+            raise yaml.constructor.ConstructorError(
+                None, None, f"a number of over {MAX_DIGITS} digits", node.start_mark
+            )
+        return super().construct_yaml_int(node)
 
     def construct_mapping(self, node, deep=False):
         seen = set()
@@ -241,6 +254,9 @@ class _SafeLoader(yaml.SafeLoader):
                 )
             seen.add(key)
         return super().construct_mapping(node, deep=deep)
+
+
+_SafeLoader.add_constructor("tag:yaml.org,2002:int", _SafeLoader.construct_yaml_int)
 
 
 def load_yaml(source: str | Path, error: type[Exception], what: str):
@@ -270,6 +286,8 @@ def load_yaml(source: str | Path, error: type[Exception], what: str):
         raise error(f"{what} is not valid YAML: {e}.") from None
     except RecursionError:
         raise error(f"{what} is nested too deeply.") from None
+    except ValueError as e:  # a float's overflow, or another value PyYAML cannot make
+        raise error(f"{what} holds a value that cannot be read: {e}.") from None
 
 
 # ---- run logs ---------------------------------------------------------------------------

@@ -140,6 +140,14 @@ def plan(
     search: str = "astar",
 ) -> Plan:
     """Plan the assembly of ``spec`` from a scene (see :func:`problem_pddl`)."""
+    if not all(hasattr(spec, a) for a in ("name", "parts", "connections")):
+        raise PlanningError(f"plan takes a furniture spec (load_furniture(name)), not {spec!r}.")
+    for role, pairs in (("goal", goal), ("connected", connected)):
+        if pairs is not None and not isinstance(pairs, Iterable):
+            raise PlanningError(f"{role} must be a list of (part, target) pairs, not {pairs!r}.")
+    for what, value, known in (("heuristic", heuristic, HEURISTICS), ("search", search, SEARCHES)):
+        if not isinstance(value, str):
+            raise PlanningError(f"Unknown {what} {value!r}; choose one of {sorted(known)}.")
     problem = problem_pddl(spec, goal, connected, holding)
     found = plan_pddl(domain_pddl(), problem, heuristic, search)
     by_key = {n.lower(): n for n in _part_names(spec)}  # pyperplan lower-cases names

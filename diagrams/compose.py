@@ -43,6 +43,7 @@ from ccb.diagrams.station import (
 )
 from ccb.diagrams.walkout import connect_task
 from ccb.errors import ControllerError, ModelError
+from ccb.io import check_outputs
 from ccb.models.baxter import FINGER_OPEN, NEUTRAL_ARM_Q, SIDES, arm_joint_names
 from ccb.systems.composition import NullspaceComposition
 from ccb.systems.controllers import ControllerSystem
@@ -323,6 +324,7 @@ def run_compose(
         raise ControllerError(f"the part must be a part's name, not {part!r}")
     if record is not None and not isinstance(record, str | os.PathLike):
         raise ControllerError(f"a recording is written to a path, not {record!r}")
+    check_outputs({"the recording": record}, ControllerError)
     from ccb.models.furniture import load_furniture
 
     task = connect_task(load_furniture(scenario.furniture), action, part)

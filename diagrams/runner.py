@@ -58,6 +58,8 @@ from ccb.composition import Composition
 from ccb.errors import CcbError, EstimatesError, ExecutionError
 from ccb.estimates import EstimateTable, WalkoutResult, walkout_seed
 from ccb.estimators import (
+    MAX_WALKOUTS,
+    MAX_WORKERS,
     check_request,
     checkpoint_header,
     default_furniture,
@@ -164,10 +166,14 @@ def run_walkouts(
     config = config.validate()
     if method not in RUN_METHODS:
         raise EstimatesError(f"unknown run method {method!r}; choose walkout or pointwise.")
-    positive_int(n, "the number of walkouts")
-    non_negative_int(seed, "the seed")
+    n = positive_int(n, "the number of walkouts", MAX_WALKOUTS)
+    seed = non_negative_int(seed, "the seed")
     if workers is not None:
-        positive_int(workers, "workers")
+        workers = positive_int(workers, "workers", MAX_WORKERS)
+    if not isinstance(resume, bool):
+        raise EstimatesError(f"resume must be True or False, not {resume!r}.")
+    if checkpoint is not None and not isinstance(checkpoint, str | os.PathLike):
+        raise EstimatesError(f"the checkpoint must be a path, not {checkpoint!r}.")
     if (client is not None) + (scheduler is not None) + (workers is not None) > 1:
         raise ExecutionError(
             "choose one executor: local workers, a Dask client or a scheduler address."
@@ -388,9 +394,18 @@ def _terminate(pool: ProcessPoolExecutor) -> None:
     if hasattr(pool, "terminate_workers"):  # Python >= 3.14
         pool.terminate_workers()
         return
-    for process in list((getattr(pool, "_processes", None) or {}).values()):
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    for process in processes:
         process.terminate()
+    for process in processes:  # gone before this process drops the queues' semaphores, which
+        process.join(timeout=2.0)  # a worker still starting would miss (a traceback) [s]
     pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _where(error: BaseException) -> str:
+    """The walkout a worker's error names in its notes (`WalkoutWorker.run` adds them)."""
+    notes = "; ".join(getattr(error, "__notes__", ()))
+    return f" {notes}" if notes else ""
 
 
 def _serial(run, *args) -> list[WalkoutResult]:
@@ -400,7 +415,7 @@ def _serial(run, *args) -> list[WalkoutResult]:
     except CcbError:
         raise
     except Exception as e:
-        raise ExecutionError(f"a walkout worker failed: {type(e).__name__}: {e}") from e
+        raise ExecutionError(f"a walkout worker failed{_where(e)}: {type(e).__name__}: {e}") from e
 
 
 def _result(future) -> list[WalkoutResult]:
@@ -410,7 +425,7 @@ def _result(future) -> list[WalkoutResult]:
     except (CcbError, BrokenProcessPool):
         raise
     except Exception as e:
-        raise ExecutionError(f"a walkout worker failed: {type(e).__name__}: {e}") from e
+        raise ExecutionError(f"a walkout worker failed{_where(e)}: {type(e).__name__}: {e}") from e
 
 
 def _on_scheduler(address: str, args, todo, start) -> Iterator[list[WalkoutResult]]:
@@ -433,6 +448,11 @@ def _on_scheduler(address: str, args, todo, start) -> Iterator[list[WalkoutResul
         ) from None
     try:
         yield from _on_dask(client, args, todo, start)
+    except OSError as e:  # the scheduler went away: distributed's CommClosedError, timeouts
+        raise ExecutionError(
+            f"lost the Dask scheduler at {address!r} ({type(e).__name__}); the walkouts "
+            "finished so far are in the checkpoint, if any (resume to continue)."
+        ) from None
     finally:
         client.close()
 
@@ -525,6 +545,8 @@ def estimate(
         basis, action, method=method, n=n, steps=steps, seed=seed, workers=workers,
         time_step=time_step, ready_noise=ready_noise,
     )  # fmt: skip
+    n, seed, steps, ready_noise = int(n), int(seed), int(steps), float(ready_noise)  # numpy's
+    time_step = None if time_step is None else float(time_step)
     config = WalkoutConfig(
         furniture=default_furniture(action, furniture), action=action, fidelity=fidelity,
         steps=steps, starts=starts, ready_noise=ready_noise,

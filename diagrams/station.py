@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.geometry import (
+    Meshcat,
     MeshcatVisualizer,
     MeshcatVisualizerParams,
     Role,
@@ -34,6 +35,7 @@ from pydrake.systems.primitives import MatrixGain, Multiplexer
 
 from ccb.diagrams.scenario import Scenario
 from ccb.errors import ControllerError, ModelError, ScenarioError
+from ccb.io import check_outputs
 from ccb.models.baxter import (
     FINGER_OPEN,
     NEUTRAL_ARM_Q,
@@ -51,6 +53,8 @@ from ccb.models.furniture import (
     load_furniture,
     make_parser,
 )
+
+LIMIT_SLACK = 1e-6  # [rad] a held pose may lie this far outside a joint limit
 
 # [m] half extents (x, y) of the work table's top in models/scene/work_table.sdf.
 WORK_TABLE_HALF_EXTENTS = (0.4, 0.9)
@@ -212,6 +216,8 @@ class StationDiagram(Diagram):
 
 def build_station(scenario: Scenario | None = None, meshcat=None) -> Station:
     """Build the station of `scenario` (validated), with Meshcat visualisation when given."""
+    if meshcat is not None and not isinstance(meshcat, Meshcat):
+        raise ScenarioError(f"meshcat must be a pydrake Meshcat or None, not {meshcat!r}")
     scenario = (check_scenario(scenario, "build_station") or Scenario()).validate()
     spec = load_furniture(scenario.furniture)
     builder = DiagramBuilder()
@@ -545,6 +551,13 @@ def hold_inputs(station: Station, context, q_right=None, q_left=None, opening=FI
             raise ControllerError(f"q_{side} must be 7 joint angles [rad], not {q!r}") from None
         if q.shape != (7,) or not np.isfinite(q).all():
             raise ControllerError(f"q_{side} must be 7 finite joint angles [rad], not {q.tolist()}")
+        joints = [station.plant.GetJointByName(n, station.baxter) for n in arm_joint_names(side)]
+        lo = np.array([j.position_lower_limit() for j in joints]) - LIMIT_SLACK
+        hi = np.array([j.position_upper_limit() for j in joints]) + LIMIT_SLACK
+        if not np.all((lo <= q) & (q <= hi)):
+            raise ControllerError(
+                f"q_{side} must be within the {side} arm's joint limits, not {q.tolist()}"
+            )
         held.append((side, q))
     for side, q in held:
         station.GetInputPort(f"{side}_arm_desired_state").FixValue(context, np.r_[q, 0 * q])
@@ -607,6 +620,7 @@ def run_station(scenario: Scenario, duration: float = 2.0, record=None) -> dict:
         raise ScenarioError(f"the duration must be positive, not {duration!r}")
     if record is not None and not isinstance(record, str | os.PathLike):
         raise ScenarioError(f"a recording is written to a path, not {record!r}")
+    check_outputs({"the recording": record}, ScenarioError)
     meshcat = start_meshcat() if record else None
     started = time.perf_counter()
     station = build_station(scenario, meshcat)

@@ -67,9 +67,11 @@ from __future__ import annotations
 
 import functools
 import math
+import numbers
 import time
 import traceback
 import xml.etree.ElementTree as ET
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -87,6 +89,7 @@ from ccb.composition import Composition
 from ccb.controllers import (
     Controller,
     FrameGoal,
+    TaskStepError,
     _array,
     _is_finite,
     _is_real,
@@ -94,6 +97,7 @@ from ccb.controllers import (
 )
 from ccb.errors import CcbError, ControllerError, ModelError
 from ccb.estimates import WalkoutResult, walkout_seed
+from ccb.estimators import non_negative_int
 from ccb.models.baxter import (
     FINGER_OPEN,
     NEUTRAL_ARM_Q,
@@ -124,16 +128,29 @@ collision-free sample, a goal out of reach, a composition the action does not al
 Drake's (a RuntimeError: a solver that did not converge, a non-finite pose in the scene
 graph) and floating-point faults. Anything else a walkout raises (ZeroDivisionError,
 TypeError, AttributeError, KeyError, IndexError, AssertionError, ...) is a bug, and the run
-fails with it."""
+fails with it; so is a controller's step that returns no TaskStep of the arm's shape
+(`TaskStepError`, a ControllerError that is a bug)."""
 
 
 def is_walkout_fault(error: BaseException) -> bool:
     """Whether `error` is a fault a walkout records as ``failed`` (`WALKOUT_FAULTS`) rather
     than a bug that ends the run (NotImplementedError and RecursionError are RuntimeErrors
-    that are bugs)."""
+    that are bugs, and TaskStepError is a ControllerError that is one)."""
     return isinstance(error, WALKOUT_FAULTS) and not isinstance(
-        error, NotImplementedError | RecursionError
+        error, NotImplementedError | RecursionError | TaskStepError
     )
+
+
+def _plain(value):
+    """A numpy integer or real as Python's int or float; anything else unchanged. A
+    narrower float is read as its shortest decimal (np.float32(0.05) is 0.05, as typed)."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
+        return value
+    if isinstance(value, numbers.Integral):
+        return int(value)
+    if isinstance(value, np.floating) and not isinstance(value, float):
+        return float(np.format_float_positional(value, unique=True))
+    return value
 
 
 @dataclass(frozen=True)
@@ -155,6 +172,15 @@ class WalkoutConfig:
     ready_distance: tuple[float, float] = (0.05, 0.07)  # [m] site above its goal, along z
     ready_noise: float = 0.02  # [rad] ready starts: each joint off by U[-noise, noise]
 
+    def __post_init__(self) -> None:
+        """Store numpy numbers as Python's and a sequence `ready_distance` as a tuple, so the
+        config stays hashable and picklable (`validate` checks the values)."""
+        for f in ("steps", "sample_tries", "time_step", "arm_kp", "arm_kd", "ready_noise"):
+            object.__setattr__(self, f, _plain(getattr(self, f)))
+        d = self.ready_distance
+        if isinstance(d, list | tuple | np.ndarray) and np.ndim(d) == 1:
+            object.__setattr__(self, "ready_distance", tuple(_plain(v) for v in d))
+
     def validate(self) -> WalkoutConfig:
         """This config, or a ControllerError naming the first bad field."""
         for name in ("furniture", "action", "part"):
@@ -166,7 +192,7 @@ class WalkoutConfig:
             )
         for name in ("steps", "sample_tries"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
                 raise ControllerError(f"{name} must be a positive integer, not {value!r}")
         if not (_is_finite(self.time_step) and self.time_step > 0):
             raise ControllerError(f"the time step must be positive, not {self.time_step!r}")
@@ -450,6 +476,15 @@ class WalkoutDiagram(Diagram):
         )
 
 
+LIMIT_SLACK = 1e-6  # [rad] a given start may lie this far outside a joint limit
+
+
+def _index_and_seed(index, seed) -> tuple[int, int]:
+    """A walkout's index and seed as ints in [0, MAX_SEED] (numpy's too, never a bool), or
+    an EstimatesError."""
+    return non_negative_int(index, "a walkout index"), non_negative_int(seed, "a seed")
+
+
 RIGID_TOLERANCE = 1e-6  # the most |RᵀR − I|, |det R − 1| and bottom-row error of a pose
 
 
@@ -508,6 +543,10 @@ class WalkoutWorker:
         if controllers is None:
             names = self.basis.causal(config.action).controllers
             controllers = controllers_from_basis(self.basis, names)
+        if not isinstance(controllers, Mapping):
+            raise ControllerError(
+                f"a walkout's controllers map names to Controllers, not {controllers!r}"
+            )
         self.controllers = dict(controllers)
         if not self.controllers or not all(
             isinstance(n, str) and isinstance(c, Controller) for n, c in self.controllers.items()
@@ -656,10 +695,12 @@ class WalkoutWorker:
         failure, a composition the action does not allow, ...) is recorded as outcome
         `failed`. A bug raises, with the walkout named in a note: the run must not count
         it as an outcome. So does bad input: a `start` that is not two finite joint vectors
-        and a finite pose, or a `path` that is no list or on a kinematic walkout.
+        within the joint limits and a finite pose, a `path` that is no list or on a kinematic
+        walkout, or an index or seed that is no integer in [0, 2**63) (an EstimatesError).
         """
         composition = Composition.parse(composition)
         label = composition.label
+        index, seed = _index_and_seed(index, seed)
         wseed = walkout_seed(seed, label, index)
         if start is not None:
             start = self._checked_start(start)
@@ -707,6 +748,11 @@ class WalkoutWorker:
             ) from None
         kin = self.kinematics
         q_start, q_goal = kin.joints(q_start, "q_start"), kin.joints(q_goal, "q_goal")
+        for what, q in (("q_start", q_start), ("q_goal", q_goal)):
+            if not np.all((kin.q_lo - LIMIT_SLACK <= q) & (q <= kin.q_hi + LIMIT_SLACK)):
+                raise ControllerError(
+                    f"{what} must be within the arm's joint limits, not {q.tolist()}"
+                )
         return q_start, q_goal, _checked_pose(X_WT, "a start's target pose X_WT")
 
     def _run_kinematic(self, composition: Composition, q_start, goals) -> Progress:
@@ -784,6 +830,7 @@ class WalkoutWorker:
         from ccb.nullspace import pointwise_prediction
 
         composition = Composition.parse(composition).validate_for(self.allowed)
+        index, seed = _index_and_seed(index, seed)
         rng = np.random.default_rng(walkout_seed(seed, composition.label, index))
         q_start, q_goal, _ = self.sample(rng)
         goals = self.goals(q_start, q_goal)

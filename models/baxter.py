@@ -191,7 +191,7 @@ def _read_manifest(target: Path) -> dict | None:
             if _sha256(path) != digest:
                 return None
         return manifest
-    except (OSError, ValueError, KeyError, TypeError):  # ValueError: bad JSON or UTF-8
+    except (OSError, ValueError, KeyError, TypeError, RecursionError):  # bad JSON or UTF-8
         return None
 
 

@@ -89,7 +89,7 @@ def basis_with(controller: str, **changes) -> str:
         ("pos", {"params": {"gain": True}}, "gain must be a positive number, not True"),
         ("pos", {"params": {"gain": 1.5}}, "gain must be at most 1"),
         ("rot", {"params": {"max_step": "0.1"}}, "'rot' .* max_step .* not '0.1'"),
-        ("rot", {"params": {"max_step": 10**400}}, "max_step must be a positive number"),
+        ("rot", {"params": {"max_step": 10**400}}, "a number of over 100 digits"),
         ("rot", {"params": {"speed": 2.0}}, "'rot' has no parameter 'speed'"),
         ("rot", {"params": {"tolerance": 0.1}}, "repeat its tolerance"),
         ("screw", {"params": {"theta": 0}}, "'screw' .* theta must be a positive number"),
@@ -495,3 +495,181 @@ def test_the_draw_budget_leaves_every_default_placement_as_it_was(monkeypatch):
     unbounded = [sample_placement(spec, Scenario(seed=seed)) for seed in range(3)]
     for a, b in zip(budgeted, unbounded, strict=True):
         assert all(np.array_equal(a[n].GetAsMatrix4(), b[n].GetAsMatrix4()) for n in a)
+
+
+# ---- 4. arguments that used to escape as Python's or Drake's errors ------------------------
+
+
+def test_build_station_takes_a_meshcat_or_none():
+    with pytest.raises(ScenarioError, match="meshcat must be a pydrake Meshcat or None"):
+        build_station(None, meshcat=5)
+
+
+def test_a_recording_path_is_checked_before_any_simulation(tmp_path, monkeypatch):
+    def never(*args, **kwargs):
+        raise AssertionError("built a station before checking the recording path")
+
+    monkeypatch.setattr(S, "build_station", never)
+    with pytest.raises(ScenarioError, match="the recording .* is a directory"):
+        S.run_station(Scenario(), 0.01, record=tmp_path)
+    with pytest.raises(ControllerError, match="the recording .* is a directory"):
+        run_compose(Scenario(), "insert", "pos ◁ rot", steps=1, record=tmp_path)
+
+
+def test_make_controller_refuses_kind_as_a_parameter():
+    with pytest.raises(ControllerError, match="'pos' has no parameter 'kind'"):
+        C.make_controller("pos", kind="rot")
+
+
+def test_an_unknown_kind_says_where_to_register_it():
+    with pytest.raises(ControllerError, match="unknown controller kind 'zdiv'.*workers=1"):
+        C.make_controller("zdiv")
+
+
+@pytest.mark.parametrize(
+    "make", [lambda: Composition(5), lambda: POS_ROT.validate_for(5)], ids=["init", "validate"]
+)
+def test_a_composition_refuses_a_number_for_names(make):
+    with pytest.raises(ControllerError, match="sequence of controller names, not 5"):
+        make()
+
+
+def test_action_space_takes_an_action_name_and_lists_each_once():
+    basis = default_basis()
+    with pytest.raises(BasisError, match="an action is named by a string"):
+        basis.action_space(["insert"])
+    with pytest.raises(BasisError, match="unknown action 'x'") as info:
+        basis.action_space("x")
+    listed = str(info.value).split("the basis has ")[1].rstrip(".").split(", ")
+    assert len(listed) == len(set(listed)) and {"insert", "screw"} <= set(listed)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"spec": "table"},
+        {"spec": None},
+        {"goal": 5},
+        {"connected": 5},
+        {"search": []},
+        {"heuristic": {}},
+    ],
+    ids=lambda k: f"{next(iter(k))}={next(iter(k.values()))!r}",
+)
+def test_plan_arguments_are_planning_errors(kwargs):
+    from ccb.errors import PlanningError
+    from ccb.pddl import plan
+
+    kwargs = {"spec": load_furniture("swivel_chair"), **kwargs}
+    with pytest.raises(PlanningError):
+        plan(**kwargs)
+
+
+def test_a_walkout_worker_takes_a_mapping_of_controllers():
+    with pytest.raises(ControllerError, match="map names to Controllers, not 5"):
+        WalkoutWorker(KINEMATIC, controllers=5)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("a", "b", 1), "q_lo must be numbers"),
+        (([1.0] * 7, [0.0] * 7, 1.0), "q_lo must not exceed q_hi"),
+        (([0.0] * 7, [1.0] * 7, -1.0), "v_max must be finite and >= 0"),
+        (([0.0] * 7, [1.0] * 7, math.nan), "v_max must be finite and >= 0"),
+    ],
+)
+def test_composer_limits_are_checked(args, message):
+    with pytest.raises(ControllerError, match=message):
+        Composer(*args)
+
+
+def test_a_composer_takes_one_velocity_limit_for_all_joints():
+    composer = Composer([0.0] * 7, [1.0] * 7, 1.0)
+    assert composer.v_max.tolist() == [1.0] * 7
+
+
+def test_a_walkout_config_stays_hashable_and_takes_numpy_numbers():
+    import pickle
+
+    config = WalkoutConfig(ready_distance=[0.05, 0.07]).validate()
+    assert config.ready_distance == (0.05, 0.07)
+    assert pickle.loads(pickle.dumps(config)) == config and hash(config) is not None
+    config = WalkoutConfig(steps=np.int64(5), time_step=np.float32(0.05)).validate()
+    assert type(config.steps) is int and config.time_step == 0.05
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"index": True}, {"index": -1}, {"seed": -5}, {"seed": 2**70}, {"seed": np.bool_(True)}],
+    ids=repr,
+)
+def test_a_walkout_index_and_seed_are_non_negative_integers(worker, kwargs):
+    from ccb.errors import EstimatesError
+
+    with pytest.raises(EstimatesError, match="must be"):
+        worker.run("pos ◁ rot", **kwargs)
+    with pytest.raises(EstimatesError, match="must be"):
+        worker.pointwise("pos ◁ rot", **kwargs)
+
+
+def test_a_walkout_takes_numpy_integers(worker):
+    result = worker.run("pos ◁ rot", np.int64(2), np.int64(3))
+    assert result == dataclasses.replace(worker.run("pos ◁ rot", 2, 3), seconds=result.seconds)
+    assert math.isfinite(worker.pointwise("pos ◁ rot", np.int64(2), np.uint32(3)))
+
+
+def test_a_start_outside_the_joint_limits_is_refused(worker, table_station):
+    with pytest.raises(ControllerError, match="q_start must be within the arm's joint limits"):
+        worker.run("pos ◁ rot", start=([1e300] * 7, [0.0] * 7, RigidTransform()))
+    with pytest.raises(ControllerError, match="q_goal must be within the arm's joint limits"):
+        worker.run("pos ◁ rot", start=(KIN.q_lo, KIN.q_hi + 0.1, RigidTransform()))
+    station, context = table_station
+    with pytest.raises(ControllerError, match="q_right must be within the right arm's joint"):
+        hold_inputs(station, context, q_right=[100.0] * 7)
+    hold_inputs(station, context, q_left=KIN.q_hi + 1e-9)  # a hair over: clipped elsewhere
+
+
+@dataclasses.dataclass(frozen=True)
+class Returning(PositionController):
+    """A position controller whose step returns `what(step)` (a user's bad return)."""
+
+    what: object = None
+
+    def step(self, frame, goal):
+        return self.what(PositionController.step(self, frame, goal))
+
+
+def _narrow(s):
+    return C.TaskStep(s.J[:, :6], s.dx, s.phi, s.normalized, s.met)
+
+
+def _short_dx(s):
+    return C.TaskStep(s.J, s.dx[:2], s.phi, s.normalized, s.met)
+
+
+@pytest.mark.parametrize(
+    ("what", "message"),
+    [
+        (lambda s: None, "one TaskStep or more.*NoneType"),
+        (_narrow, "Jacobians need the arm's 7 columns"),
+        (_short_dx, "needs dx of shape \\(3,\\)"),
+    ],
+    ids=["None", "narrow J", "short dx"],
+)
+def test_a_bad_task_step_ends_the_run(worker, what, message):
+    worker.controllers["pos"] = Returning(what=what)
+    try:
+        with pytest.raises(ControllerError, match=message) as info:
+            worker.run("pos ◁ rot", 3, 0)
+    finally:
+        worker.controllers["pos"] = PositionController()
+    assert isinstance(info.value, TypeError)  # a bug, not a failed walkout
+    assert "in walkout 3 of pos ◁ rot" in " ".join(getattr(info.value, "__notes__", []))
+
+
+def test_a_bad_task_step_ends_a_dynamic_run_too():
+    controllers = {"pos": Returning(what=lambda s: None), "rot": RotationController()}
+    worker = WalkoutWorker(WalkoutConfig(steps=2), controllers=controllers)
+    with pytest.raises(ControllerError, match="one TaskStep or more"):
+        worker.run("pos ◁ rot", 0, 0)

@@ -94,7 +94,7 @@ def test_the_scenario_file_is_used_where_no_flag_overrides_it(tmp_path, capsys):
 
 def test_an_unreadable_basis_file_is_a_basis_error(tmp_path):
     (tmp_path / "b.yaml").write_bytes(NOT_UTF8)
-    with pytest.raises(BasisError, match="cannot be read: 'utf-8' codec"):
+    with pytest.raises(BasisError, match="cannot be read: it is not UTF-8 text"):
         CausalControlBasis.from_yaml(tmp_path / "b.yaml")
     with pytest.raises(BasisError, match="cannot be read: .*Is a directory"):
         CausalControlBasis.from_yaml(tmp_path)

@@ -7,6 +7,7 @@ the shipped table for it.
 """
 
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -100,6 +101,13 @@ def test_load_estimates_refuses_a_string_for_a_list(args, message):
         load_estimates("basis", ["insert"])
 
 
-def test_an_endless_estimates_file_is_refused_at_its_bound():
-    with pytest.raises(EstimatesError, match="larger than 16 MiB"):
-        EstimateTable.load("/dev/zero")
+def test_an_endless_or_waiting_estimates_file_is_refused(tmp_path):
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    for path in ("/dev/zero", fifo):
+        with pytest.raises(EstimatesError, match="not a regular file"):
+            EstimateTable.load(path)
+    with pytest.raises(EstimatesError, match="an estimates file is a path, not 5"):
+        EstimateTable.load(5)
+    with pytest.raises(EstimatesError, match="must be a CausalControlBasis"):
+        EstimateTable.load(fifo, basis="x")

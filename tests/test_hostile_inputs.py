@@ -112,7 +112,7 @@ def test_a_deeply_nested_goal_scene_is_one_sentence(tmp_path):
         (
             "furniture: swivel_chair\nparts: {base: {xyz: [0, 0, 1" + "0" * 400 + "], rpy: "
             "[0, 0, 0]}}\n",
-            "xyz of part 'base' must be a list of three numbers",
+            "a number of over 100 digits",
         ),
     ],
 )
@@ -363,13 +363,40 @@ def test_a_malformed_manifest_is_rebuilt(built_cache, monkeypatch, damage):
     assert isinstance(model.base_height, float) and len(model.effort_limits) == 14
 
 
-def test_an_endless_goal_scene_is_refused_at_its_bound(tmp_path):
-    """/dev/zero reports a size of 0 and never ends: the reader stops past 1 MiB."""
-    if not Path("/dev/zero").exists():
-        pytest.skip("no /dev/zero here")
+@pytest.mark.parametrize("kind", ["/dev/zero", "fifo"])
+def test_an_endless_or_waiting_goal_scene_is_refused(tmp_path, kind):
+    """/dev/zero never ends, and a FIFO waits for a writer: only regular files are read."""
+    path = Path(kind) if kind.startswith("/") else tmp_path / kind
+    if kind == "fifo":
+        os.mkfifo(path)
+    elif not path.exists():
+        pytest.skip(f"no {kind} here")
     done = subprocess.run(
-        [sys.executable, "-m", "ccb.cli", "plan", "table", "--goal-scene", "/dev/zero"],
+        [sys.executable, "-m", "ccb.cli", "plan", "table", "--goal-scene", str(path)],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert done.returncode == 2
-    assert done.stderr.startswith("ccb: error: ") and "larger than 1 MiB" in done.stderr
+    assert done.stderr == f"ccb: error: Cannot read the goal scene '{path}': not a regular file.\n"
+
+
+@pytest.mark.parametrize("number", ["1" * 5000, "0x" + "f" * 20000])
+def test_a_number_too_long_to_be_one_is_refused_in_every_yaml_reader(tmp_path, number):
+    scene = tmp_path / "g.yaml"
+    scene.write_text(
+        f"furniture: table\nparts: {{top: {{xyz: [{number}, 0, 0], rpy: [0, 0, 0]}}}}\n"
+    )
+    with pytest.raises(PlanningError, match="a number of over 100 digits"):
+        load_goal_scene(scene)
+    with pytest.raises(ScenarioError, match="a number of over 100 digits"):
+        load_scenario(data=f"seed: {number}\n")
+    done = subprocess.run(
+        [sys.executable, "-m", "ccb.cli", "station", "--scenario", str(_write(tmp_path, number))],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+
+
+def _write(tmp_path: Path, number: str) -> Path:
+    path = tmp_path / "s.yaml"
+    path.write_text(f"seed: {number}\n")
+    return path

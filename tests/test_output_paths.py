@@ -44,6 +44,7 @@ KINEMATIC = ("--fidelity", "kinematic", "--steps", "20", "--workers", "1", "--qu
             ["cannot write --json file/x.json", "Not a directory"],
         ),
         (["bench", "--json", "."], ["is a directory"]),
+        (["assemble", "table", "--json", "."], ["--json . is a directory"]),
         (["estimate", "insert", "--json", "file/s.json"], ["cannot write --json file/s.json"]),
         (["estimate", "insert", "--out", "file/t.json"], ["cannot write --out"]),
     ],
@@ -184,3 +185,13 @@ def test_an_unwritable_regular_file_is_found_before_the_work(tmp_path):
 def test_the_probe_creates_no_directory(tmp_path):
     check_outputs({"a": tmp_path / "new" / "deeper" / "x.json"}, CcbError)
     assert not (tmp_path / "new").exists()
+
+
+def test_a_full_stderr_keeps_the_exit_status(tmp_path):
+    if not os.path.exists("/dev/full"):
+        pytest.skip("no /dev/full here")
+    with open("/dev/full", "w") as full:
+        done = subprocess.run(
+            [sys.executable, "-m", "ccb.cli", "plan", "sofa"], stderr=full, timeout=120
+        )
+    assert done.returncode == 2

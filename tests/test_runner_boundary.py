@@ -105,3 +105,25 @@ def test_a_good_start_state_still_runs_as_given():
 def test_an_unbounded_or_mistyped_request_is_refused_before_any_walkout(kwargs, message):
     with pytest.raises(CcbError, match=message):
         estimate(None, "insert", progress=False, **kwargs)
+
+
+def test_numpy_numbers_are_numbers_and_the_table_is_the_same():
+    kw = {"fidelity": "kinematic", "workers": 1, "progress": False}
+    plain = estimate(None, "insert", n=2, steps=20, seed=3, ready_noise=0.01, **kw)
+    numpy = estimate(
+        None, "insert", n=np.int64(2), steps=np.int32(20), seed=np.uint64(3),
+        ready_noise=np.float32(0.01), **{**kw, "workers": np.int64(1)},
+    )  # fmt: skip
+    strip = [{**e.to_dict(), "seconds": 0} for e in plain.estimates]
+    assert [{**e.to_dict(), "seconds": 0} for e in numpy.estimates] == strip
+    assert type(numpy.seed) is int and numpy.seed == 3
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [({"resume": "yes"}, "resume must be True or False"), ({"checkpoint": 5}, "must be a path")],
+)
+def test_a_mistyped_resume_or_checkpoint_is_refused(kwargs, message):
+    with pytest.raises(EstimatesError, match=message):
+        estimate(None, "insert", fidelity="kinematic", n=1, steps=5, workers=1, progress=False,
+                 **kwargs)  # fmt: skip
