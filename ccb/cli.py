@@ -53,37 +53,30 @@ class _Parser(argparse.ArgumentParser):
         raise CcbError(f"{message} (see `{self.prog} --help`)")
 
 
-def _integer(low: int, high: int, what: str | None = None):
-    """An argparse type: an integer in [low, high] (`what` names that range in messages)."""
-    what = what or f"an integer in [{low}, {high}]"
+def _bounded(convert, noun: str, low, high, what: str):
+    """An argparse type: `convert(text)` within [low, high] (so never NaN); `noun` names the
+    kind of value and `what` the range in messages."""
 
-    def parse(text: str) -> int:
+    def parse(text: str):
         try:
-            value = int(text)
+            value = convert(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+            raise argparse.ArgumentTypeError(f"expected {noun}, got {text!r}") from None
         if not low <= value <= high:
-            raise argparse.ArgumentTypeError(f"expected {what}, got {value}")
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text.strip()}")
         return value
 
     return parse
+
+
+def _integer(low: int, high: int, what: str | None = None):
+    """An argparse type: an integer in [low, high]."""
+    return _bounded(int, "an integer", low, high, what or f"an integer in [{low}, {high}]")
 
 
 def _number(low: float, high: float):
-    """An argparse type: a real number in [low, high] (so never NaN)."""
-
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-        if not low <= value <= high:
-            raise argparse.ArgumentTypeError(
-                f"expected a number in [{low:g}, {high:g}], got {text}"
-            )
-        return value
-
-    return parse
+    """An argparse type: a real number in [low, high]."""
+    return _bounded(float, "a number", low, high, f"a number in [{low:g}, {high:g}]")
 
 
 def _path(text: str) -> Path:
@@ -93,35 +86,19 @@ def _path(text: str) -> Path:
     return Path(text)
 
 
-def _seed(text: str) -> int:
+def _seed():
+    """An argparse type: a seed (ccb.estimators, imported as the parser is built, not when
+    this module is: see the imports above)."""
     from ccb.estimators import MAX_SEED
 
-    return _integer(0, MAX_SEED, "a non-negative integer below 2**63")(text)
-
-
-def _walkouts(text: str) -> int:
-    from ccb.estimators import MAX_WALKOUTS
-
-    return _integer(1, MAX_WALKOUTS)(text)
-
-
-def _steps(text: str) -> int:
-    from ccb.estimators import MAX_STEPS
-
-    return _integer(1, MAX_STEPS)(text)
-
-
-def _workers(text: str) -> int:
-    from ccb.estimators import MAX_WORKERS
-
-    return _integer(1, MAX_WORKERS)(text)
+    return _integer(0, MAX_SEED, "a non-negative integer below 2**63")
 
 
 def _add_station(sub) -> None:
     p = sub.add_parser("station", help="build a station, hold still for 2 s, record it")
     # No defaults here: a flag overrides the --scenario file, whose defaults are the Scenario's.
     p.add_argument("--furniture", help="swivel_chair (default) or table")
-    p.add_argument("--seed", type=_seed, help="default 0")
+    p.add_argument("--seed", type=_seed(), help="default 0")
     p.add_argument("--scenario", type=_path, help="scenario YAML (flags override it)")
     p.add_argument("--duration", type=_number(1e-3, 3600.0), default=2.0, help="[s] simulated")
     p.add_argument("--record", type=_path, help="write a Meshcat HTML recording here")
@@ -146,13 +123,17 @@ def _run_station(args) -> dict:
 
 
 def _add_compose(sub) -> None:
+    from ccb.estimators import MAX_STEPS
+
     p = sub.add_parser("compose", help="run one composition of controllers in the station")
     p.add_argument("--furniture", help="swivel_chair (default) or table")
     p.add_argument("--action", default="insert", help="a connect action: insert or screw")
     p.add_argument("--composition", required=True, help='e.g. "pos ◁ rot" (or "pos <| rot")')
     p.add_argument("--part", help="the held part (default: column for insert, leg0 for screw)")
-    p.add_argument("--seed", type=_seed, help="default 0")
-    p.add_argument("--steps", type=_steps, default=300, help="controller updates, at most")
+    p.add_argument("--seed", type=_seed(), help="default 0")
+    p.add_argument(
+        "--steps", type=_integer(1, MAX_STEPS), default=300, help="controller updates, at most"
+    )
     p.add_argument("--scenario", type=_path, help="scenario YAML (flags override it)")
     p.add_argument("--record", type=_path, help="write a Meshcat HTML recording here")
     p.add_argument("--json", type=_path, help="write the run's potentials and outcome here")
@@ -182,13 +163,17 @@ def _run_compose(args) -> dict:
 
 
 def _add_estimate(sub) -> None:
-    from ccb.estimators import METHODS
+    from ccb.estimators import MAX_STEPS, MAX_WALKOUTS, MAX_WORKERS, METHODS
 
     p = sub.add_parser("estimate", help="estimate P̂(s'|s,a) of every composition of an action")
     p.add_argument("action", help="a connect action of the basis: insert or screw")
-    p.add_argument("--walkouts", type=_walkouts, default=500, help="per composition (500)")
-    p.add_argument("--seed", type=_seed, default=0)
-    p.add_argument("--workers", type=_workers, help="local processes (default: all cores)")
+    p.add_argument(
+        "--walkouts", type=_integer(1, MAX_WALKOUTS), default=500, help="per composition (500)"
+    )
+    p.add_argument("--seed", type=_seed(), default=0)
+    p.add_argument(
+        "--workers", type=_integer(1, MAX_WORKERS), help="local processes (default: all cores)"
+    )
     p.add_argument("--scheduler", metavar="ADDR", help="a Dask scheduler, tcp://HOST:PORT")
     p.add_argument("--method", choices=METHODS, default="walkout")
     p.add_argument("--fidelity", default="dynamic", help="dynamic (default) or kinematic")
@@ -201,7 +186,9 @@ def _add_estimate(sub) -> None:
         default=0.02,
         help="[rad] per joint, for ready starts (0.02)",
     )
-    p.add_argument("--steps", type=_steps, default=300, help="T: updates per walkout (300)")
+    p.add_argument(
+        "--steps", type=_integer(1, MAX_STEPS), default=300, help="T: updates per walkout (300)"
+    )
     p.add_argument(
         "--time-step",
         type=_number(1e-6, 1.0),
@@ -283,7 +270,7 @@ def _add_assemble(sub) -> None:
     p = sub.add_parser("assemble", help="plan, select and execute assembly trials (Tables III-IV)")
     p.add_argument("furniture", help="swivel_chair or table")
     p.add_argument("--trials", type=_integer(1, MAX_TRIALS), default=1, help="trials (1)")
-    p.add_argument("--seed", type=_seed, default=0, help="trial k uses seed + k")
+    p.add_argument("--seed", type=_seed(), default=0, help="trial k uses seed + k")
     p.add_argument(
         "--estimates", type=_path, nargs="+", action="extend", default=[], metavar="FILE",
         help="estimate tables (default: the shipped ones, from 500 dynamic walkouts)",

@@ -30,7 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ccb import nullspace_kernel, task_kernel
-from ccb.controllers import TaskStep, _array, _is_finite, check_task_steps
+from ccb.checks import is_finite
+from ccb.controllers import TaskStep, _array, check_task_steps
 from ccb.errors import ControllerError
 from ccb.nullspace import (
     DEFAULT_DAMPING,
@@ -61,7 +62,7 @@ class ComposerSettings:
 
     def __post_init__(self):
         """Raise ControllerError on the first setting of the wrong type or out of range."""
-        if not (_is_finite(self.period) and self.period > 0):
+        if not (is_finite(self.period) and self.period > 0):
             raise ControllerError(f"the update period must be positive, not {self.period!r}")
         if not (isinstance(self.formula, str) and self.formula in FORMULAS):
             raise ControllerError(
@@ -70,11 +71,11 @@ class ComposerSettings:
         window = self.window
         if isinstance(window, bool) or not isinstance(window, numbers.Integral) or window < 1:
             raise ControllerError(f"the window must be a positive integer, not {window!r}")
-        if not (_is_finite(self.progress) and 0 <= self.progress < 1):
+        if not (is_finite(self.progress) and 0 <= self.progress < 1):
             raise ControllerError(f"progress must be a fraction in [0, 1), not {self.progress!r}")
         for name in ("min_step", "margin", "centering"):
             value = getattr(self, name)
-            if not (_is_finite(value) and value >= 0):
+            if not (is_finite(value) and value >= 0):
                 raise ControllerError(f"{name} must be a number >= 0, not {value!r}")
 
 
@@ -329,9 +330,8 @@ class CompiledUpdate:
     def _check_tasks(self, tasks) -> None:
         """Raise ControllerError unless `tasks` is a (goals, layout) of `pack` for these
         controllers (the kernel indexes the goals by the layout unchecked). The last tasks
-        checked pass at once: an update's tasks change only when a goal does."""
-        if tasks is self._checked:
-            return
+        checked pass at once (the caller skips them): an update's tasks change only when a
+        goal does."""
         k = len(self._kinds)
         try:
             goals, spec = tasks

@@ -31,6 +31,7 @@ from typing import ClassVar
 import numpy as np
 
 from ccb import task_kernel
+from ccb.checks import is_finite, is_real
 from ccb.errors import ControllerError
 
 
@@ -76,27 +77,13 @@ def check_task_steps(steps, n: int) -> None:
             raise TaskStepError(f"the tasks' Jacobians need the arm's {n} columns, not {got}")
         if not J[0] or dx != (J[0],):
             raise TaskStepError(f"task {k} needs dx of shape ({J[0]},) for its J, not {dx}")
-        if not _is_real(t.normalized):
+        if not is_real(t.normalized):
             raise TaskStepError(f"task {k}'s normalized φ̃ is a number, not {t.normalized!r}")
-
-
-def _is_real(value) -> bool:
-    """Whether `value` is a real number (int, float, a numpy scalar), not a bool."""
-    return isinstance(value, numbers.Real) and not isinstance(value, bool | np.bool_)
-
-
-def _is_finite(value) -> bool:
-    """Whether `value` is a finite real number (not a bool; an int too large for a float is
-    not finite)."""
-    try:
-        return _is_real(value) and math.isfinite(value)
-    except OverflowError:
-        return False
 
 
 def _positive(who: str, name: str, value) -> float:
     """`value` as a positive finite float, or a ControllerError naming `who`'s `name`."""
-    if not (_is_finite(value) and value > 0):
+    if not (is_finite(value) and value > 0):
         raise ControllerError(f"{who} {name} must be a positive number, not {value!r}")
     return float(value)
 
@@ -220,7 +207,7 @@ class FrameGoal:
         object.__setattr__(self, "X_WG", X)
         if self.angles is not None:
             angles = self.angles
-            if isinstance(angles, str) or not all(map(_is_finite, _iterable(angles))):
+            if isinstance(angles, str) or not all(map(is_finite, _iterable(angles))):
                 raise ControllerError(
                     f"a goal's angles are None or a list of finite degrees, not {angles!r}"
                 )
@@ -407,7 +394,7 @@ class ScrewController(Controller):
     def goal_from(self, q_init: float, q_lo: float, q_hi: float) -> float:
         """q_init + θ [rad], or q_init − θ when that one stays within [q_lo, q_hi]."""
         angles = (q_init, q_lo, q_hi)
-        if not all(map(_is_finite, angles)):
+        if not all(map(is_finite, angles)):
             raise ControllerError(f"a screw goal needs finite angles [rad], not {angles!r}")
         for goal in (q_init + self.theta, q_init - self.theta):
             if q_lo <= goal <= q_hi:

@@ -19,11 +19,11 @@ from __future__ import annotations
 
 import json
 import math
-import numbers
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ccb import __version__
+from ccb.checks import is_integer, is_real
 from ccb.errors import EstimatesError
 from ccb.estimates import METHODS, WalkoutResult, walkout_from_record, walkout_seed
 from ccb.io import RunLog, read_records
@@ -44,9 +44,7 @@ CHECKPOINT_FORMAT = "ccb walkout checkpoint 2"  # 2: each walkout carries its ru
 
 def _integer(value: Any) -> int | None:
     """`value` as an int if it is an integer (numpy's too), never a bool; else None."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        return None
-    return int(value)
+    return int(value) if is_integer(value) else None
 
 
 def positive_int(value: Any, what: str, high: int | None = None) -> int:
@@ -72,8 +70,7 @@ def non_negative_int(value: Any, what: str, high: int | None = MAX_SEED) -> int:
 def real(value: Any, what: str, low: float, high: float) -> float:
     """``value`` if it is a real number in [low, high] (numpy's too; not a bool, a string or
     NaN), else EstimatesError naming ``what``."""
-    ok = isinstance(value, numbers.Real) and not isinstance(value, bool)
-    if not ok or not low <= value <= high:
+    if not is_real(value) or not low <= value <= high:
         raise EstimatesError(f"{what} must be a number in [{low:g}, {high:g}], not {value!r}.")
     return float(value)
 

@@ -33,6 +33,7 @@ from pyperplan.search import (
     weighted_astar_search,
 )
 
+from ccb.checks import is_finite
 from ccb.errors import PlanningError
 from ccb.io import load_yaml
 
@@ -376,19 +377,9 @@ def _site_pose(site_poses, part: str, site: str) -> np.ndarray:
 
 def _triple(value, what: str) -> np.ndarray:
     ok = isinstance(value, list) and len(value) == 3
-    if not ok or not all(_is_finite_number(v) for v in value):
+    if not ok or not all(is_finite(v) for v in value):
         raise PlanningError(f"{what} must be a list of three numbers, not {value!r}.")
     return np.array(value, dtype=float)
-
-
-def _is_finite_number(value) -> bool:
-    """A finite int or float, not a bool: a NaN pose would match no site, silently."""
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        return False
-    try:
-        return math.isfinite(value)
-    except OverflowError:  # an integer too large for a float
-        return False
 
 
 def _rpy_matrix(rpy: np.ndarray) -> np.ndarray:

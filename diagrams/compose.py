@@ -24,13 +24,13 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, EventStatus
 from pydrake.systems.primitives import ConstantVectorSource
 
+from ccb.checks import is_finite, is_integer
 from ccb.composer import ComposerSettings
 from ccb.composition import Composition
 from ccb.controllers import (
     Controller,
     FrameGoal,
     ScrewController,
-    _is_finite,
     controllers_from_basis,
 )
 from ccb.diagrams.scenario import Scenario
@@ -52,7 +52,7 @@ from ccb.systems.kinematics import ArmKinematics
 
 def _positive_int(value, what: str) -> int:
     """`value` as an int >= 1 (not a bool, not a float), or a ControllerError."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+    if not is_integer(value) or value < 1:
         raise ControllerError(f"{what} must be a positive integer, not {value!r}")
     return int(value)
 
@@ -169,7 +169,7 @@ def put_in_hand(diagram: ComposeDiagram, context, part: str, q: np.ndarray, side
 def in_collision(diagram: ComposeDiagram, context, depth: float = 1e-3) -> bool:
     """Whether any unfiltered pair of geometries penetrates deeper than `depth` [m]."""
     diagram = _compose_diagram(diagram, "in_collision")
-    if not (_is_finite(depth) and depth >= 0):
+    if not (is_finite(depth) and depth >= 0):
         raise ControllerError(f"the penetration depth must be >= 0 m, not {depth!r}")
     query = diagram.station.GetOutputPort("query_object").Eval(_mine(diagram.station, context))
     return any(p.depth > depth for p in query.ComputePointPairPenetration())
@@ -196,7 +196,7 @@ def goals_for(
     about z (None: exact; (): any) for frame controllers; for screw q_init + θ [rad]."""
     diagram = _compose_diagram(diagram, "goals_for")
     X_WGoal = _rigid(X_WGoal, "the goal pose X_WGoal")
-    if q_goal_wrist is not None and not _is_finite(q_goal_wrist):
+    if q_goal_wrist is not None and not is_finite(q_goal_wrist):
         raise ControllerError(f"the wrist goal must be a finite angle [rad], not {q_goal_wrist!r}")
     goals = {}
     for name, system in diagram.controllers.items():

@@ -7,13 +7,13 @@ type and range, whether the scenario came from YAML or from Python.
 
 import dataclasses as dc
 import math
-import numbers
 from pathlib import Path
 
 import numpy as np
 from pydrake.common.yaml import yaml_load_typed
 from pydrake.multibody.plant import MultibodyPlantConfig
 
+from ccb.checks import is_integer, is_real
 from ccb.errors import ScenarioError
 from ccb.io import MAX_YAML_BYTES, load_yaml
 from ccb.models.furniture import FURNITURE_NAMES
@@ -79,7 +79,7 @@ class Scenario:
             names = ", ".join(FURNITURE_NAMES)
             raise ScenarioError(f"unknown furniture {self.furniture!r}; choose one of: {names}")
         seed = self.seed
-        if not _is_integer(seed) or seed < 0:
+        if not is_integer(seed) or seed < 0:
             raise ScenarioError(f"the seed must be a non-negative integer, not {_show(seed)}")
         if seed > MAX_SEED:
             raise ScenarioError("the seed must be below 2**64")
@@ -103,7 +103,7 @@ class Scenario:
             )
         _number(p.reach_radius, "placement.reach_radius", 0.0, True, MAX_DISTANCE, " m")
         _number(p.clearance, "placement.clearance", 0.0, False, MAX_DISTANCE, " m")
-        if not _is_integer(p.max_tries) or not 1 <= p.max_tries <= MAX_TRIES:
+        if not is_integer(p.max_tries) or not 1 <= p.max_tries <= MAX_TRIES:
             raise ScenarioError(
                 f"placement.max_tries must be an integer in [1, {MAX_TRIES}], "
                 f"not {_show(p.max_tries)}"
@@ -141,13 +141,9 @@ class Scenario:
         _number(config.sap_near_rigid_threshold, "plant_config.sap_near_rigid_threshold", 0.0)
 
 
-def _is_integer(value) -> bool:
-    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
-
-
 def _finite(value) -> float | None:
     """`value` as a float when it is a finite real number (not a bool), else None."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+    if not is_real(value):
         return None
     try:
         number = float(value)
@@ -158,7 +154,7 @@ def _finite(value) -> float | None:
 
 def _show(value) -> str:
     """A short repr of a user's value (a huge integer has no repr within Python's limit)."""
-    if _is_integer(value) and abs(value) > MAX_SEED:
+    if is_integer(value) and abs(value) > MAX_SEED:
         return "a huge integer"
     return repr(value)[:80]
 

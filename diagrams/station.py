@@ -33,6 +33,7 @@ from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.framework import Context_, Diagram, DiagramBuilder
 from pydrake.systems.primitives import MatrixGain, Multiplexer
 
+from ccb.checks import is_finite
 from ccb.diagrams.scenario import Scenario
 from ccb.errors import ControllerError, ModelError, ScenarioError
 from ccb.io import check_outputs
@@ -58,18 +59,6 @@ LIMIT_SLACK = 1e-6  # [rad] a held pose may lie this far outside a joint limit
 
 # [m] half extents (x, y) of the work table's top in models/scene/work_table.sdf.
 WORK_TABLE_HALF_EXTENTS = (0.4, 0.9)
-
-
-def _is_finite(value) -> bool:
-    """Whether `value` is a finite real number (not a bool)."""
-    try:
-        return (
-            isinstance(value, numbers.Real)
-            and not isinstance(value, bool | np.bool_)
-            and math.isfinite(value)
-        )
-    except OverflowError:  # an int too large for a float
-        return False
 
 
 def _context(context, what: str = "a station context"):
@@ -275,7 +264,7 @@ def _pair(value) -> tuple[float, float] | None:
         a, b = value
     except (TypeError, ValueError):
         return None
-    return (float(a), float(b)) if _is_finite(a) and _is_finite(b) else None
+    return (float(a), float(b)) if is_finite(a) and is_finite(b) else None
 
 
 def _check_placement(spec: FurnitureSpec, scenario: Scenario, half_table: np.ndarray) -> None:
@@ -298,15 +287,15 @@ def _check_placement(spec: FurnitureSpec, scenario: Scenario, half_table: np.nda
         raise ScenarioError(
             f"placement.reach_center must be finite [x, y] [m], not {p.reach_center!r}"
         )
-    if not (_is_finite(p.reach_radius) and p.reach_radius > 0):
+    if not (is_finite(p.reach_radius) and p.reach_radius > 0):
         raise ScenarioError(f"placement.reach_radius must be positive, not {p.reach_radius!r}")
-    if not (_is_finite(p.clearance) and p.clearance >= 0):
+    if not (is_finite(p.clearance) and p.clearance >= 0):
         raise ScenarioError(f"placement.clearance must be >= 0 m, not {p.clearance!r}")
     tries = p.max_tries
     if isinstance(tries, bool) or not isinstance(tries, numbers.Integral) or tries < 1:
         raise ScenarioError(f"placement.max_tries must be a positive integer, not {tries!r}")
     for name in ("work_table_x", "work_table_height"):
-        if not _is_finite(getattr(scenario, name)):
+        if not is_finite(getattr(scenario, name)):
             raise ScenarioError(f"{name} must be a finite number, not {getattr(scenario, name)!r}")
     if half_table.shape != (2,) or not (np.isfinite(half_table).all() and (half_table > 0).all()):
         raise ScenarioError(f"the table's half extents must be positive, not {half_table.tolist()}")
@@ -539,7 +528,7 @@ def hold_inputs(station: Station, context, q_right=None, q_left=None, opening=FI
     q_right, q_left: 7 finite joint angles [rad] each (None: Baxter's neutral pose);
     opening [m] in [0, FINGER_OPEN]. Anything else is a typed error (Drake would abort)."""
     _station_context(station, context, "hold_inputs")
-    if not (_is_finite(opening) and 0 <= opening <= FINGER_OPEN):
+    if not (is_finite(opening) and 0 <= opening <= FINGER_OPEN):
         raise ControllerError(
             f"the gripper opening must be in [0, {FINGER_OPEN}] m, not {opening!r}"
         )
@@ -616,7 +605,7 @@ def run_station(scenario: Scenario, duration: float = 2.0, record=None) -> dict:
     from ccb.diagrams.recording import find_visualizer, start_meshcat, write_recording
 
     scenario = check_scenario(scenario, "run_station") or Scenario()
-    if not (_is_finite(duration) and duration > 0):
+    if not (is_finite(duration) and duration > 0):
         raise ScenarioError(f"the duration must be positive, not {duration!r}")
     if record is not None and not isinstance(record, str | os.PathLike):
         raise ScenarioError(f"a recording is written to a path, not {record!r}")

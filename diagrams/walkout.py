@@ -84,6 +84,7 @@ from pydrake.multibody.tree import FixedOffsetFrame, PdControllerGains
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus
 
+from ccb.checks import is_finite, is_real
 from ccb.composer import CompiledUpdate, Composer, ComposerSettings, Progress
 from ccb.composition import Composition
 from ccb.controllers import (
@@ -91,8 +92,6 @@ from ccb.controllers import (
     FrameGoal,
     TaskStepError,
     _array,
-    _is_finite,
-    _is_real,
     controllers_from_basis,
 )
 from ccb.errors import CcbError, ControllerError, ModelError
@@ -194,12 +193,12 @@ class WalkoutConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
                 raise ControllerError(f"{name} must be a positive integer, not {value!r}")
-        if not (_is_finite(self.time_step) and self.time_step > 0):
+        if not (is_finite(self.time_step) and self.time_step > 0):
             raise ControllerError(f"the time step must be positive, not {self.time_step!r}")
         if not isinstance(self.settings, ComposerSettings):
             raise ControllerError(f"settings must be ComposerSettings, not {self.settings!r}")
         for name in ("arm_kp", "arm_kd"):
-            if not (_is_finite(getattr(self, name)) and getattr(self, name) > 0):
+            if not (is_finite(getattr(self, name)) and getattr(self, name) > 0):
                 raise ControllerError(f"{name} must be positive, not {getattr(self, name)!r}")
         per_update = self.settings.period / self.time_step
         if self.fidelity == "dynamic" and not 1 <= round(per_update) <= MAX_STEPS_PER_UPDATE:
@@ -214,7 +213,7 @@ class WalkoutConfig:
             )
         if self.side not in SIDES:
             raise ControllerError(f"unknown arm side {self.side!r}")
-        if not (_is_finite(self.ready_noise) and 0 <= self.ready_noise <= math.pi):
+        if not (is_finite(self.ready_noise) and 0 <= self.ready_noise <= math.pi):
             raise ControllerError(
                 f"the ready noise must be in [0, π] rad (beyond, a joint only wraps), not "
                 f"{self.ready_noise!r}"
@@ -223,7 +222,7 @@ class WalkoutConfig:
         if not (
             isinstance(d, tuple | list)
             and len(d) == 2
-            and all(map(_is_finite, d))
+            and all(map(is_finite, d))
             and 0 <= d[0] <= d[1]
         ):
             raise ControllerError(f"the ready distance must be [low, high] >= 0 m, not {d!r}")
@@ -449,7 +448,7 @@ class WalkoutDiagram(Diagram):
             raise ControllerError(f"no goal for controller {missing[0]!r}")
         for name in self.goal_names:
             goal = goals[name]
-            value = [float(goal)] if _is_real(goal) else AbstractValue.Make(goal)
+            value = [float(goal)] if is_real(goal) else AbstractValue.Make(goal)
             self.GetInputPort(f"goal_{name}").FixValue(context, value)
 
     def set_target_pose(self, plant_context, X_WT: RigidTransform) -> None:
@@ -580,7 +579,7 @@ class WalkoutWorker:
         not the arm's finite joint angles, or a bad pose or depth, is a ControllerError."""
         q = self.kinematics.joints(q)
         X_WT = _checked_pose(X_WT, "the target pose X_WT")
-        if not (_is_finite(depth) and depth >= 0):
+        if not (is_finite(depth) and depth >= 0):
             raise ControllerError(f"the penetration depth must be >= 0 m, not {depth!r}")
         return self._collision_free(q, X_WT, depth)
 

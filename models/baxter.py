@@ -14,7 +14,6 @@ from __future__ import annotations
 import errno
 import hashlib
 import json
-import math
 import os
 import re
 import shutil
@@ -27,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ccb.checks import is_finite
 from ccb.errors import ModelError
 
 ARM_JOINT_SUFFIXES = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
@@ -161,10 +161,6 @@ def _sha256(path: Path) -> str:
         return hashlib.file_digest(f, "sha256").hexdigest()
 
 
-def _is_finite(value) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-
-
 def _read_manifest(target: Path) -> dict | None:
     """The cache's manifest, or None when it is missing, unreadable, malformed, of another
     format, or any file's SHA-256 differs from the one it lists (a mesh corrupted in place,
@@ -176,10 +172,10 @@ def _read_manifest(target: Path) -> dict | None:
         limits, files = manifest["effort_limits"], manifest["files"]
         arm_joints = {n for side in SIDES for n in arm_joint_names(side)}
         if not (
-            _is_finite(manifest["base_height"])
+            is_finite(manifest["base_height"])
             and isinstance(limits, dict)
             and set(limits) == arm_joints
-            and all(_is_finite(v) and v > 0 for v in limits.values())
+            and all(is_finite(v) and v > 0 for v in limits.values())
             and isinstance(files, dict)
             and "baxter.urdf" in files
         ):

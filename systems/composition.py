@@ -50,9 +50,10 @@ from pydrake.systems.framework import (
     ValueProducer,
 )
 
+from ccb.checks import is_finite
 from ccb.composer import CompiledUpdate, Composer, ComposerSettings, Progress
 from ccb.composition import Composition
-from ccb.controllers import Controller, FrameGoal, TaskStep, _is_finite
+from ccb.controllers import Controller, FrameGoal, TaskStep
 from ccb.errors import ControllerError
 from ccb.systems.kinematics import ArmKinematics
 
@@ -92,7 +93,7 @@ class NullspaceComposition(LeafSystem):
         self.set_name(f"composition[{composition.label}]")
         self.composition = composition
         self.period = period
-        if not (_is_finite(plant_time_step) and 0 <= plant_time_step <= period):
+        if not (is_finite(plant_time_step) and 0 <= plant_time_step <= period):
             raise ControllerError(
                 f"the plant time step must be in [0, {period!r}] s, not {plant_time_step!r}"
             )

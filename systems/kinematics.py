@@ -17,7 +17,8 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.tree import JacobianWrtVariable
 
 from ccb import chain_kernel
-from ccb.controllers import FrameState, _array, _is_finite
+from ccb.checks import is_finite
+from ccb.controllers import FrameState, _array
 from ccb.errors import ControllerError, ModelError
 from ccb.models.baxter import baxter_control_plant, gripper_frame_name
 
@@ -209,9 +210,7 @@ class ArmKinematics:
         X_WG = _pose(X_WG, "the IK goal X_WG")
         q_seed = self.joints(q_seed, "the IK seed")
         if (
-            not (
-                isinstance(tol, tuple | list) and len(tol) == 2 and all(_is_finite(t) for t in tol)
-            )
+            not (isinstance(tol, tuple | list) and len(tol) == 2 and all(is_finite(t) for t in tol))
             or min(tol) <= 0
         ):
             raise ControllerError(f"IK tolerances are ([m], [rad]) > 0, not {tol!r}")

@@ -35,9 +35,10 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, EventStatus, InputPortIndex, LeafSystem
 
+from ccb.checks import is_finite
 from ccb.composition import Composition
 from ccb.connection import CCB, check_connection
-from ccb.controllers import FrameGoal, JointController, _is_finite, controllers_from_basis
+from ccb.controllers import FrameGoal, JointController, controllers_from_basis
 from ccb.errors import ControllerError
 from ccb.models.baxter import FINGER_OPEN, arm_joint_names, finger_opening_for
 
@@ -77,10 +78,10 @@ class SupervisorSettings:
         times [s] and the grasp tolerance [m] positive, distances [m] >= 0, counts
         positive integers, retry "same" or "next"."""
         for name in ("period", "move_timeout", "gripper_time", "grasp_tolerance"):
-            if not (_is_finite(value := getattr(self, name)) and value > 0):
+            if not (is_finite(value := getattr(self, name)) and value > 0):
                 raise ControllerError(f"the supervisor's {name} must be positive, not {value!r}")
         for name in ("pre_grasp", "lift", "ready", "transit", "clearance", "retreat"):
-            if not (_is_finite(value := getattr(self, name)) and value >= 0):
+            if not (is_finite(value := getattr(self, name)) and value >= 0):
                 raise ControllerError(f"the supervisor's {name} must be >= 0 m, not {value!r}")
         for name in ("compose_updates", "approach_steps", "max_connect_attempts", "max_pickups"):
             value = getattr(self, name)
