@@ -94,10 +94,27 @@ def _seed():
     return _integer(0, MAX_SEED, "a non-negative integer below 2**63")
 
 
+PIECE = "a piece: swivel_chair, table, stool, or one on --furniture-path"
+
+
+def _add_furniture_path(p) -> None:
+    p.add_argument(
+        "--furniture-path", type=_path, action="append", metavar="DIR",
+        help="look for pieces (NAME.sdf and NAME.yaml) here too, after the shipped ones and "
+        "before $CCB_FURNITURE_PATH (repeatable)",
+    )  # fmt: skip
+
+
+def _furniture_path(args) -> list[str] | None:
+    """The --furniture-path directories, or None when none was given."""
+    return None if args.furniture_path is None else [str(d) for d in args.furniture_path]
+
+
 def _add_station(sub) -> None:
     p = sub.add_parser("station", help="build a station, hold still for 2 s, record it")
     # No defaults here: a flag overrides the --scenario file, whose defaults are the Scenario's.
-    p.add_argument("--furniture", help="swivel_chair (default) or table")
+    p.add_argument("--furniture", help=f"{PIECE} (default swivel_chair)")
+    _add_furniture_path(p)
     p.add_argument("--seed", type=_seed(), help="default 0")
     p.add_argument("--scenario", type=_path, help="scenario YAML (flags override it)")
     p.add_argument("--duration", type=_number(1e-3, 3600.0), default=2.0, help="[s] simulated")
@@ -110,7 +127,10 @@ def _run_station(args) -> dict:
     from ccb.diagrams.scenario import load_scenario
     from ccb.diagrams.station import run_station
 
-    scenario = load_scenario(args.scenario, furniture=args.furniture, seed=args.seed)
+    scenario = load_scenario(
+        args.scenario, furniture=args.furniture, furniture_path=_furniture_path(args),
+        seed=args.seed,
+    )  # fmt: skip
     report = run_station(scenario, duration=args.duration, record=args.record)
     print(
         f"station {scenario.furniture} (seed {scenario.seed}): {len(report['parts'])} parts, "
@@ -126,7 +146,8 @@ def _add_compose(sub) -> None:
     from ccb.estimators import MAX_STEPS
 
     p = sub.add_parser("compose", help="run one composition of controllers in the station")
-    p.add_argument("--furniture", help="swivel_chair (default) or table")
+    p.add_argument("--furniture", help=f"{PIECE} (default swivel_chair)")
+    _add_furniture_path(p)
     p.add_argument("--action", default="insert", help="a connect action: insert or screw")
     p.add_argument("--composition", required=True, help='e.g. "pos ◁ rot" (or "pos <| rot")')
     p.add_argument("--part", help="the held part (default: column for insert, leg0 for screw)")
@@ -145,7 +166,10 @@ def _run_compose(args) -> dict:
     from ccb.diagrams.compose import run_compose
     from ccb.diagrams.scenario import load_scenario
 
-    scenario = load_scenario(args.scenario, furniture=args.furniture, seed=args.seed)
+    scenario = load_scenario(
+        args.scenario, furniture=args.furniture, furniture_path=_furniture_path(args),
+        seed=args.seed,
+    )  # fmt: skip
     composition = Composition.parse(args.composition)
     r = run_compose(
         scenario, args.action, composition, steps=args.steps, part=args.part, record=args.record
@@ -194,7 +218,10 @@ def _add_estimate(sub) -> None:
         type=_number(1e-6, 1.0),
         help="[s] the dynamic walkout plant step (default 0.05)",
     )
-    p.add_argument("--furniture", help="default: swivel_chair for insert, table for screw")
+    p.add_argument(
+        "--furniture", help=f"{PIECE} (default: swivel_chair for insert, table for screw)"
+    )
+    _add_furniture_path(p)
     p.add_argument("--out", type=_path, help="write the table here; its checkpoint goes beside it")
     p.add_argument("--json", type=_path, help="write the summary here")
     p.add_argument("--resume", action="store_true", help="continue the checkpoint of --out")
@@ -215,8 +242,8 @@ def _run_estimate(args) -> dict:
         None, args.action, method=args.method, fidelity=args.fidelity, n=args.walkouts,
         seed=args.seed, steps=args.steps, workers=args.workers, scheduler=args.scheduler,
         checkpoint=checkpoint, resume=args.resume, progress=not args.quiet,
-        furniture=args.furniture, starts=args.starts, ready_noise=args.ready_noise,
-        time_step=args.time_step,
+        furniture=args.furniture, furniture_path=args.furniture_path or (), starts=args.starts,
+        ready_noise=args.ready_noise, time_step=args.time_step,
     )  # fmt: skip
     wall = time.perf_counter() - started
     if args.out:
@@ -230,7 +257,8 @@ def _run_estimate(args) -> dict:
 
 def _add_plan(sub) -> None:
     p = sub.add_parser("plan", help="plan the symbolic assembly of a furniture with pyperplan")
-    p.add_argument("furniture", help="swivel_chair or table")
+    p.add_argument("furniture", help=PIECE)
+    _add_furniture_path(p)
     p.add_argument(
         "--goal-scene", type=_path, help="infer the goal from this assembled scene (YAML)"
     )
@@ -242,7 +270,7 @@ def _run_plan(args) -> dict:
     from ccb.models.furniture import load_furniture
     from ccb.pddl import plan
 
-    spec = load_furniture(args.furniture)
+    spec = load_furniture(args.furniture, args.furniture_path or ())
     if args.goal_scene is None:
         goal = tuple((c.part, c.target) for c in spec.connections)
     else:
@@ -268,7 +296,8 @@ def _add_assemble(sub) -> None:
     from ccb.diagrams.trials import MAX_TRIALS, METHODS, RETRIES
 
     p = sub.add_parser("assemble", help="plan, select and execute assembly trials (Tables III-IV)")
-    p.add_argument("furniture", help="swivel_chair or table")
+    p.add_argument("furniture", help=PIECE)
+    _add_furniture_path(p)
     p.add_argument("--trials", type=_integer(1, MAX_TRIALS), default=1, help="trials (1)")
     p.add_argument("--seed", type=_seed(), default=0, help="trial k uses seed + k")
     p.add_argument(
@@ -312,6 +341,7 @@ def _run_assemble(args) -> dict:
         args.furniture, args.trials, args.seed, estimates_paths=args.estimates,
         method=args.method, retry=args.retry, record=args.record, results=results,
         resume=args.resume, progress=not args.quiet, on_trial=line, bump=args.bump,
+        furniture_path=args.furniture_path or (),
     )  # fmt: skip
     from ccb.stats import wilson_interval
 

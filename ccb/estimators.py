@@ -39,7 +39,7 @@ MAX_WALKOUTS = 1_000_000  # per composition (the paper used 500)
 MAX_STEPS = 100_000  # T, updates per walkout (the paper's is 300)
 MAX_WORKERS = 1024  # local processes
 MAX_SEED = 2**63 - 1
-CHECKPOINT_FORMAT = "ccb walkout checkpoint 2"  # 2: each walkout carries its run id
+CHECKPOINT_FORMAT = "ccb walkout checkpoint 3"  # 2: run ids; 3: the furniture by fingerprint
 
 
 def _integer(value: Any) -> int | None:

@@ -152,7 +152,7 @@ class OnlineSelector:
     estimate. Its workers (one per held part, their simulators built) are made up front, so
     the selection time is the walkouts' alone."""
 
-    def __init__(self, furniture: str, basis, plan, fidelity: str = "dynamic"):
+    def __init__(self, furniture, basis, plan, fidelity: str = "dynamic"):
         from ccb.diagrams.walkout import WalkoutConfig, WalkoutWorker
 
         self._basis, self._workers = basis, {}
@@ -263,11 +263,11 @@ def run_trial(
     from ccb.models.furniture import load_furniture
 
     basis = basis or default_basis()
-    spec = load_furniture(scenario.furniture)
+    spec = load_furniture(scenario.furniture, scenario.furniture_path)
     plan = pddl_plan(spec)
     selector, lookup_s = None, {}
     if method == "online":
-        selector = OnlineSelector(scenario.furniture, basis, plan)
+        selector = OnlineSelector(spec, basis, plan)
         ranked = {
             a: [(c, None) for c in basis.action_space(a)]
             for a in sorted({a.name for a in plan.actions} & set(basis.connect_actions))

@@ -327,7 +327,7 @@ def run_compose(
     check_outputs({"the recording": record}, ControllerError)
     from ccb.models.furniture import load_furniture
 
-    task = connect_task(load_furniture(scenario.furniture), action, part)
+    task = connect_task(load_furniture(scenario.furniture, scenario.furniture_path), action, part)
     controllers = controllers_from_basis(basis, composition.priority)
     meshcat = start_meshcat() if record else None
     diagram = build_compose_diagram(scenario, composition, controllers, meshcat=meshcat)

@@ -88,6 +88,12 @@ Start = tuple[list[float], list[float], list[list[float]]]  # q_start, q_goal [r
 _local = threading.local()  # one cache per thread: a WalkoutWorker is not thread-safe
 
 
+def config_record(config: WalkoutConfig) -> dict:
+    """`config` as a checkpoint header holds it: the furniture by name and fingerprint."""
+    spec = config.furniture
+    return {**asdict(config), "furniture": {"name": spec.name, "sha256": spec.fingerprint}}
+
+
 def cached_worker(config: WalkoutConfig, basis_yaml: str | None = None) -> WalkoutWorker:
     """This thread's `WalkoutWorker` for (config, basis YAML; None = the default basis),
     built on first use and kept, with its diagrams and Simulators, for later chunks."""
@@ -194,7 +200,7 @@ def run_walkouts(
     if checkpoint is not None:
         header = checkpoint_header(
             basis_hash=(basis or default_basis()).hash, method=method, seed=seed, n=n,
-            compositions=labels, config=asdict(config), start=start,
+            compositions=labels, config=config_record(config), start=start,
         )  # fmt: skip
         log, kept = open_checkpoint(checkpoint, header, resume)
         done = {(r.composition_label, r.index): r for r in kept}
@@ -518,6 +524,7 @@ def estimate(
     resume: bool = False,
     progress: bool = True,
     furniture: str | None = None,
+    furniture_path: Iterable[str | os.PathLike] = (),
     start: Start | None = None,
     starts: str = "uniform",
     ready_noise: float = WalkoutConfig.ready_noise,
@@ -537,8 +544,10 @@ def estimate(
     (the supervisor's ready pose, each joint off by U[-ready_noise, ready_noise] [rad];
     see `WalkoutWorker.sample`). ``time_step`` [s]: the dynamic walkout plant's step (None:
     `WalkoutConfig`'s; it must divide the controller period; the table records it).
-    ``basis`` None is the default basis. Furniture defaults: insert → swivel_chair, screw →
-    table. Executors and checkpoints are those of `run_walkouts`.
+    ``basis`` None is the default basis. ``furniture`` names a piece on ``furniture_path``
+    (see `ccb.models.furniture.furniture_dirs`); defaults: insert → swivel_chair, screw →
+    table. The workers receive the piece's spec, not its name. Executors and checkpoints are
+    those of `run_walkouts`.
     """
     basis = basis or default_basis()
     space = check_request(
@@ -547,12 +556,13 @@ def estimate(
     )  # fmt: skip
     n, seed, steps, ready_noise = int(n), int(seed), int(steps), float(ready_noise)  # numpy's
     time_step = None if time_step is None else float(time_step)
+    spec = load_furniture(default_furniture(action, furniture), furniture_path)
     config = WalkoutConfig(
-        furniture=default_furniture(action, furniture), action=action, fidelity=fidelity,
+        furniture=spec, action=action, fidelity=fidelity,
         steps=steps, starts=starts, ready_noise=ready_noise,
         time_step=WalkoutConfig.time_step if time_step is None else time_step,
     ).validate()  # fmt: skip
-    connect_task(load_furniture(config.furniture), action, config.part or None)  # fail early
+    connect_task(spec, action, config.part or None)  # fail early
     if start is not None and method != "online":
         raise EstimatesError("a start state is only for the online method.")
     if method == "pointwise":

@@ -7,6 +7,7 @@ type and range, whether the scenario came from YAML or from Python.
 
 import dataclasses as dc
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -14,9 +15,9 @@ from pydrake.common.yaml import yaml_load_typed
 from pydrake.multibody.plant import MultibodyPlantConfig
 
 from ccb.checks import is_integer, is_real
-from ccb.errors import ScenarioError
+from ccb.errors import ModelError, ScenarioError
 from ccb.io import MAX_YAML_BYTES, load_yaml
-from ccb.models.furniture import FURNITURE_NAMES
+from ccb.models.furniture import furniture_names
 
 # [s] the controllers' update period, `ccb.composer.DEFAULT_PERIOD` (not imported: that
 # module compiles its kernels on import). A plant step is at most one period, and at least
@@ -61,7 +62,9 @@ class Scenario:
     """Everything a station is built from. Fields mirror the YAML keys."""
 
     seed: int = 0
-    furniture: str = "swivel_chair"
+    furniture: str = "swivel_chair"  # a piece on the furniture path (`furniture_dirs`)
+    # Directories searched for pieces after the shipped ones (the CLI's --furniture-path).
+    furniture_path: list[str] = dc.field(default_factory=list)
     plant_config: MultibodyPlantConfig = dc.field(default_factory=_default_plant_config)
     arm_kp: float = 400.0  # [N m / rad] implicit PD stiffness of every arm joint
     arm_kd: float = 40.0  # [N m s / rad]
@@ -75,9 +78,19 @@ class Scenario:
         """Raise ScenarioError on the first field of the wrong type or out of range; returns
         self. Every number must be finite; lengths are within MAX_DISTANCE, yaws within
         MAX_YAW, the plant step in [MIN_TIME_STEP, CONTROLLER_PERIOD]."""
-        if not isinstance(self.furniture, str) or self.furniture not in FURNITURE_NAMES:
-            names = ", ".join(FURNITURE_NAMES)
-            raise ScenarioError(f"unknown furniture {self.furniture!r}; choose one of: {names}")
+        path = self.furniture_path
+        if not isinstance(path, list | tuple) or not all(
+            isinstance(d, str | os.PathLike) for d in path
+        ):
+            raise ScenarioError(f"furniture_path must be a list of directories, not {_show(path)}")
+        try:
+            names = furniture_names(path)
+        except ModelError as e:
+            raise ScenarioError(str(e)) from None
+        if not isinstance(self.furniture, str) or self.furniture not in names:
+            raise ScenarioError(
+                f"unknown furniture {_show(self.furniture)}; choose one of: {', '.join(names)}"
+            )
         seed = self.seed
         if not is_integer(seed) or seed < 0:
             raise ScenarioError(f"the seed must be a non-negative integer, not {_show(seed)}")

@@ -208,7 +208,7 @@ def build_station(scenario: Scenario | None = None, meshcat=None) -> Station:
     if meshcat is not None and not isinstance(meshcat, Meshcat):
         raise ScenarioError(f"meshcat must be a pydrake Meshcat or None, not {meshcat!r}")
     scenario = (check_scenario(scenario, "build_station") or Scenario()).validate()
-    spec = load_furniture(scenario.furniture)
+    spec = load_furniture(scenario.furniture, scenario.furniture_path)
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
     parser = make_parser(plant)

@@ -31,7 +31,7 @@ from ccb.pddl import plan as pddl_plan
 METHODS = ("estimates", "online")
 RETRIES = ("same", "next")
 MAX_TRIALS = 100_000  # far above any real run (the paper ran 10 and 6)
-RESULTS_FORMAT = "ccb-assembly-trials/2"  # 2: each trial carries its run id
+RESULTS_FORMAT = "ccb-assembly-trials/3"  # 2: run ids; 3: the furniture by fingerprint
 
 
 def run_trials(
@@ -49,10 +49,12 @@ def run_trials(
     on_trial: Callable[[dict], None] | None = None,
     max_sim_s: float = 400.0,
     bump: float = 0.0,
+    furniture_path: Iterable[str | os.PathLike] = (),
 ) -> dict:
     """Run `trials` assemblies of `furniture`, trial k with scenario seed `seed + k`.
 
     Returns {"furniture", "trials": [run_trial rows, by seed], "summary": summarize(...)}.
+    `furniture` names a piece on `furniture_path` (`ccb.models.furniture.furniture_dirs`).
     `estimates_paths`: estimate tables (else the shipped ones), checked against the basis.
     `method`: "estimates" selects each connect action's composition by a lookup in them;
     "online" by walkouts of every composition from the current state, at each connect
@@ -67,7 +69,7 @@ def run_trials(
     """
     from ccb.diagrams.assembly import run_trial, summarize
     from ccb.diagrams.scenario import load_scenario
-    from ccb.models.furniture import load_furniture
+    from ccb.models.furniture import check_actions, load_furniture
     from ccb.systems.supervisor import SupervisorSettings
 
     _check_int("trials", trials, 1)
@@ -82,9 +84,11 @@ def run_trials(
         raise ExecutionError("resuming needs a results file to resume from")
     if not (isinstance(bump, int | float) and math.isfinite(bump) and bump >= 0):
         raise ExecutionError(f"the bump must be a non-negative angle in rad, not {bump!r}")
-    spec = load_furniture(furniture)  # ModelError naming the furniture if unknown
-    plan = pddl_plan(spec)
+    furniture_path = [str(d) for d in furniture_path]  # a Scenario's field, typed for YAML
+    spec = load_furniture(furniture, furniture_path)  # ModelError naming it if unknown
     basis = default_basis()
+    check_actions(spec, basis.connect_actions)
+    plan = pddl_plan(spec)
     actions = sorted({c.action for c in spec.connections})
     estimates = _selection(method, basis, actions, estimates_paths)
     settings = SupervisorSettings(retry=retry)
@@ -92,6 +96,7 @@ def run_trials(
     header = {
         "results": RESULTS_FORMAT,
         "furniture": spec.name,
+        "furniture_sha256": spec.fingerprint,
         "seed": seed,
         "trials": trials,
         "method": method,
@@ -120,7 +125,7 @@ def run_trials(
         for s in seeds:
             if s in done:
                 continue
-            scenario = load_scenario(furniture=spec.name, seed=s)
+            scenario = load_scenario(furniture=spec.name, furniture_path=furniture_path, seed=s)
             started = time.perf_counter()
             try:
                 row = run_trial(

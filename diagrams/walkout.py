@@ -108,7 +108,7 @@ from ccb.models.baxter import (
     gripper_frame_name,
     reduced_urdf,
 )
-from ccb.models.furniture import load_furniture, make_parser, part_sdf
+from ccb.models.furniture import FurnitureSpec, load_furniture, make_parser, part_sdf
 from ccb.stats import Outcome
 from ccb.systems.composition import CompiledComposition, NullspaceComposition
 from ccb.systems.controllers import ControllerSystem
@@ -119,7 +119,6 @@ STARTS = ("uniform", "ready")
 TARGET_ANCHOR = "target_anchor"  # the world frame the target is welded to
 MAX_STEPS_PER_UPDATE = 1000  # plant steps: a 1e-9 s step would never finish a walkout
 READY_TRIES = 3  # ready starts drawn near one goal before another goal is drawn
-DEFAULT_PART = {"insert": "column", "screw": "leg0"}
 
 WALKOUT_FAULTS = (CcbError, RuntimeError, FloatingPointError, OverflowError, np.linalg.LinAlgError)
 """What a walkout records as outcome ``failed`` rather than raising: ccb's own faults (no
@@ -154,11 +153,14 @@ def _plain(value):
 
 @dataclass(frozen=True)
 class WalkoutConfig:
-    """Everything a walkout worker is built from (picklable, so workers can rebuild it)."""
+    """Everything a walkout worker is built from (picklable, so workers can rebuild it).
 
-    furniture: str = "swivel_chair"
+    `furniture` is the piece's spec, which a worker builds from without reading a file; a
+    name given instead is loaded from the shipped pieces and ``CCB_FURNITURE_PATH``."""
+
+    furniture: FurnitureSpec | str = "swivel_chair"
     action: str = "insert"
-    part: str = ""  # the held part; "" = the action's default (column, leg0)
+    part: str = ""  # the held part; "" = the first part `action` connects (column, leg0)
     fidelity: str = "dynamic"
     steps: int = 300  # T: controller updates at most
     time_step: float = 0.05  # [s] walkout plant step: one per controller update (module note)
@@ -173,7 +175,10 @@ class WalkoutConfig:
 
     def __post_init__(self) -> None:
         """Store numpy numbers as Python's and a sequence `ready_distance` as a tuple, so the
-        config stays hashable and picklable (`validate` checks the values)."""
+        config stays hashable and picklable (`validate` checks the values); a furniture name
+        becomes its spec."""
+        if isinstance(self.furniture, str):
+            object.__setattr__(self, "furniture", load_furniture(self.furniture))
         for f in ("steps", "sample_tries", "time_step", "arm_kp", "arm_kd", "ready_noise"):
             object.__setattr__(self, f, _plain(getattr(self, f)))
         d = self.ready_distance
@@ -182,7 +187,11 @@ class WalkoutConfig:
 
     def validate(self) -> WalkoutConfig:
         """This config, or a ControllerError naming the first bad field."""
-        for name in ("furniture", "action", "part"):
+        if not isinstance(self.furniture, FurnitureSpec):
+            raise ControllerError(
+                f"the walkout furniture must be a FurnitureSpec or a name, not {self.furniture!r}"
+            )
+        for name in ("action", "part"):
             if not isinstance(value := getattr(self, name), str):
                 raise ControllerError(f"the walkout {name} must be a name, not {value!r}")
         if self.fidelity not in FIDELITIES:
@@ -246,8 +255,8 @@ class ConnectTask:
 
 
 def connect_task(spec, action: str, part: str | None = None) -> ConnectTask:
-    """The connection of furniture `spec` that `action` makes with `part` (default: first)."""
-    part = part or DEFAULT_PART.get(action)
+    """The connection of furniture `spec` that `action` makes with `part` (default: the
+    first of its connections by `action`)."""
     for c in spec.connections:
         if c.action == action and (part is None or c.part == part):
             return ConnectTask(action, c.part, c.target, c.part_site, c.target_site, c.angles)
@@ -350,7 +359,7 @@ def _build_plant(builder, config: WalkoutConfig, task: ConnectTask, run: bool = 
     for name in active:
         actuator = plant.AddJointActuator(name, plant.GetJointByName(name, arm), effort[name])
         actuator.set_controller_gains(PdControllerGains(p=config.arm_kp, d=config.arm_kd))
-    spec = load_furniture(config.furniture)
+    spec = config.furniture
     parser = make_parser(plant)
     (part,) = parser.AddModelsFromString(part_sdf(spec, task.part), "sdf")
     (target,) = parser.AddModelsFromString(part_sdf(spec, task.target), "sdf")
@@ -536,9 +545,7 @@ class WalkoutWorker:
         self.basis = basis or default_basis()
         if config.action not in self.basis.connect_actions:
             raise ControllerError(f"{config.action!r} is not a connect action of the basis")
-        self.task = connect_task(
-            load_furniture(config.furniture), config.action, config.part or None
-        )
+        self.task = connect_task(config.furniture, config.action, config.part or None)
         if controllers is None:
             names = self.basis.causal(config.action).controllers
             controllers = controllers_from_basis(self.basis, names)

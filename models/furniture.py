@@ -1,13 +1,17 @@
 """Furniture models: specs from YAML, connection-site names, and loading into a plant.
 
-Each furniture is one SDFormat file (``furniture/<name>.sdf``) holding one nested model per
+A piece is two files in one directory, ``<name>.sdf`` and ``<name>.yaml``; the shipped pieces
+(``ccb/models/furniture``) come first on the search path, then ``--furniture-path`` and
+``CCB_FURNITURE_PATH`` (`furniture_dirs`). The format is documented in
+``models/furniture/FORMAT.md``. The SDFormat file holds one nested model per
 part, so Drake names the part instances ``<name>::<part>`` (``swivel_chair::column``). Each
 part is a single free link whose frame sits at the part's lowest point when it rests upright
 (so a placement on a table sets only x, y and yaw). Its SDFormat frames are its connection
 sites and, for a graspable part, ``grasp``: the pose the gripper frame ``right_gripper`` takes
 to grasp it (z toward the fingertips, world-down at rest; y along the finger motion). The YAML
 beside the SDF holds what SDFormat cannot: which parts are fixed jigs, the placement
-footprints and the connections.
+footprints, the interchangeable parts and the connections. A `FurnitureSpec` carries the
+SDFormat text itself, so a worker (local or Dask) builds the piece from the spec alone.
 
 Site names follow the IKEA furniture environment, ``"<A>-<B>,<angles>,conn_site<N>"``, with
 the angles [deg] allowed about the site z axis (none = any). SDFormat names cannot hold commas,
@@ -19,9 +23,13 @@ allowed rotation about z.
 from __future__ import annotations
 
 import functools
+import hashlib
+import json
+import os
 import re
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass, replace
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from pydrake.multibody.parsing import Parser
@@ -29,16 +37,19 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
 
 from ccb.errors import ModelError
-from ccb.io import load_yaml
+from ccb.io import load_yaml, read_bounded
 
-FURNITURE_NAMES = ("swivel_chair", "table")
-ACTIONS = ("insert", "screw")
+FURNITURE_PATH_VAR = "CCB_FURNITURE_PATH"
+SHIPPED_DIR = Path(__file__).resolve().parent / "furniture"
+MAX_SDF_BYTES = 16 << 20  # [bytes] primitives take a few KB; meshes are separate files
 GRASP_FRAME = "grasp"
 PACKAGE = "ccb"
 WORK_TABLE_URL = "package://ccb/scene/work_table.sdf"
 WORK_TABLE_HEIGHT = 0.76  # [m] the work table's upper surface above its feet
 
 _NAME = re.compile(r"[A-Za-z0-9]+(?:_[A-Za-z0-9]+)*")  # no '-', ',' or '__'
+_ACTION = re.compile(r"[a-z][a-z0-9]*(?:[-_][a-z0-9]+)*")  # a basis action, a PDDL name
+_YAML_KEYS = {"name", "parts", "interchangeable", "connections"}
 _NUMBER = re.compile(r"-?\d+(?:\.\d+)?")
 _INDEX = re.compile(r"conn_site(0|[1-9]\d*)")
 _SDF_SITE = re.compile(r"(.+?)__((?:-?\d+(?:\.\d+)?(?:_-?\d+(?:\.\d+)?)*)?)__(conn_site\d+)")
@@ -137,7 +148,8 @@ class PartSpec:
 
 @dataclass(frozen=True)
 class ConnectionSpec:
-    """One connect action: the held `part` goes onto `target` by `action` (insert or screw).
+    """One connect action: the held `part` goes onto `target` by `action`, a connect action
+    of the basis (insert or screw in the shipped one; `check_actions`).
 
     When connected, the frame `part_site` of the part coincides with the frame `target_site` of
     the target (up to one of `angles` about their common z axis).
@@ -157,16 +169,30 @@ class ConnectionSpec:
 
 @dataclass(frozen=True)
 class FurnitureSpec:
-    """A furniture: its SDFormat URL (``package://ccb/...``), parts and connections."""
+    """A piece: its SDFormat text, parts and connections, and the YAML file it came from."""
 
     name: str
-    sdf_url: str
+    sdf: str = field(repr=False)  # the SDFormat text, relative URIs made absolute
     parts: tuple[PartSpec, ...]
     connections: tuple[ConnectionSpec, ...]
     # Groups of identical free parts (the table's legs), labelled at placement nearest the
     # first jig first, so a plan that takes them in name order never carries one of them
     # over another still standing.
     interchangeable: tuple[tuple[str, ...], ...] = ()
+    source: str = field(default="", compare=False)  # the YAML path, for messages
+
+    @property
+    def fingerprint(self) -> str:
+        """sha256 of everything that defines the piece (not `source`): run logs carry it, so
+        a run never resumes on an edited piece."""
+        data = {**asdict(self), "source": None}
+        text = json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    @property
+    def actions(self) -> tuple[str, ...]:
+        """The connect actions the piece uses, in order of first use."""
+        return tuple(dict.fromkeys(c.action for c in self.connections))
 
     def part(self, name: str) -> PartSpec:
         """The part called `name`; raises ModelError if there is none."""
@@ -194,28 +220,6 @@ class FurnitureSpec:
 def package_map_dir() -> Path:
     """The models folder, which holds package.xml of the ``ccb`` package."""
     return Path(__file__).resolve().parent
-
-
-def url_to_path(url: str) -> Path:
-    """Resolves a ``package://ccb/...`` URL to a file path in the models folder."""
-    prefix = f"package://{PACKAGE}/"
-    if not url.startswith(prefix):
-        raise ModelError(f"model URL '{url}' is not a '{prefix}...' URL")
-    return package_map_dir() / url[len(prefix) :]
-
-
-def _sdf_frames(path: Path) -> dict[str, set[str]]:
-    """Nested model name -> its frame names, read from the furniture SDFormat file."""
-    try:
-        root = ET.parse(path).getroot()
-    except (OSError, ET.ParseError) as e:
-        raise ModelError(f"cannot read furniture model '{path}': {e}") from None
-    top = root.find("model")
-    if top is None:
-        raise ModelError(f"furniture model '{path}' has no top-level <model>")
-    return {
-        m.get("name"): {f.get("name") for f in m.findall("frame")} for m in top.findall("model")
-    }
 
 
 def _as_part(raw: dict, furniture: str) -> PartSpec:
@@ -255,8 +259,8 @@ def _as_connection(raw: dict, spec_parts: dict[str, PartSpec], furniture: str) -
     for name in (c.part, c.target):
         if name not in spec_parts:
             raise ModelError(f"{where} names the unknown part '{name}'")
-    if c.action not in ACTIONS:
-        raise ModelError(f"{where} has action '{c.action}'; choose one of: {', '.join(ACTIONS)}")
+    if not _ACTION.fullmatch(c.action):
+        raise ModelError(f"{where} has the malformed action name '{c.action}'")
     if spec_parts[c.part].fixed:
         raise ModelError(f"{where} moves the fixed part '{c.part}'")
     ps, ts = decode_site_name(c.part_site), decode_site_name(c.target_site)
@@ -267,23 +271,93 @@ def _as_connection(raw: dict, spec_parts: dict[str, PartSpec], furniture: str) -
     return c
 
 
-@functools.cache
-def load_furniture(name: str) -> FurnitureSpec:
-    """Loads and validates ``furniture/<name>.yaml`` and the frames of its SDFormat file."""
-    if name not in FURNITURE_NAMES:
-        raise ModelError(f"unknown furniture '{name}'; choose one of: {', '.join(FURNITURE_NAMES)}")
-    path = package_map_dir() / "furniture" / f"{name}.yaml"
-    raw = load_yaml(path, ModelError, f"the furniture metadata '{path}'")
+def furniture_dirs(path: Iterable[str | os.PathLike] = ()) -> tuple[Path, ...]:
+    """The directories searched for pieces, in order: the shipped pieces, then `path` (the
+    CLI's ``--furniture-path``), then the entries of ``CCB_FURNITURE_PATH`` (colon-separated;
+    empty entries are skipped). Each must be a directory; a directory named twice counts once."""
+    if isinstance(path, str | os.PathLike):
+        raise ModelError(f"the furniture path must be a list of directories, not {path!r}")
+    env = [(e, FURNITURE_PATH_VAR) for e in os.environ.get(FURNITURE_PATH_VAR, "").split(":")]
+    dirs, seen = [], set()
+    for entry, where in [(SHIPPED_DIR, None), *((d, "--furniture-path") for d in path), *env]:
+        if isinstance(entry, str) and not entry.strip():
+            continue
+        if not isinstance(entry, str | os.PathLike):
+            raise ModelError(f"a furniture directory is a path, not {entry!r}")
+        directory = Path(entry).expanduser()
+        if not directory.is_dir():
+            raise ModelError(f"the furniture directory '{entry}' ({where}) is not a directory")
+        key = directory.resolve()
+        if key not in seen:
+            seen.add(key)
+            dirs.append(directory)
+    return tuple(dirs)
+
+
+def furniture_files(path: Iterable[str | os.PathLike] = ()) -> dict[str, Path]:
+    """Piece name -> its YAML file, for every ``<name>.yaml`` with a ``<name>.sdf`` beside
+    it in `furniture_dirs(path)`. A name found in two directories is a ModelError: a piece
+    is never silently shadowed."""
+    found: dict[str, Path] = {}
+    for directory in furniture_dirs(path):
+        for yaml_path in sorted(directory.glob("*.yaml")):
+            name = yaml_path.stem
+            if not yaml_path.with_suffix(".sdf").is_file() or not _NAME.fullmatch(name):
+                continue
+            if name in found:
+                raise ModelError(
+                    f"the furniture '{name}' is in both {found[name].parent} and {directory}; "
+                    "rename one"
+                )
+            found[name] = yaml_path
+    return found
+
+
+def furniture_names(path: Iterable[str | os.PathLike] = ()) -> tuple[str, ...]:
+    """The pieces `load_furniture` finds on `path` (see `furniture_dirs`), shipped first."""
+    return tuple(furniture_files(path))
+
+
+def load_furniture(name: str, path: Iterable[str | os.PathLike] = ()) -> FurnitureSpec:
+    """The validated spec of the piece `name`: ``<name>.yaml`` and ``<name>.sdf`` from the
+    first of `furniture_dirs(path)` that holds them. Cached per file version, so an edited
+    file is read again."""
+    if not isinstance(name, str):
+        raise ModelError(f"a furniture is named by a string, not {name!r}")
+    files = furniture_files(path)
+    if name not in files:
+        raise ModelError(f"unknown furniture '{name}'; choose one of: {', '.join(files)}")
+    yaml_path = files[name]
+    sdf_path = yaml_path.with_suffix(".sdf")
+    return _load(yaml_path, sdf_path, _version(yaml_path), _version(sdf_path))
+
+
+def _version(path: Path) -> tuple[int, int, int]:
+    st = path.stat()
+    return st.st_ino, st.st_size, st.st_mtime_ns
+
+
+@functools.lru_cache(maxsize=64)
+def _load(yaml_path: Path, sdf_path: Path, *_versions) -> FurnitureSpec:
+    name = yaml_path.stem
+    raw = load_yaml(yaml_path, ModelError, f"the furniture metadata '{yaml_path}'")
+    if not isinstance(raw, dict):
+        raise ModelError(f"the furniture metadata '{yaml_path}' must be a mapping")
+    unknown = sorted(set(raw) - _YAML_KEYS, key=str)
+    if unknown:
+        keys = ", ".join(map(str, unknown))
+        raise ModelError(f"the furniture metadata '{yaml_path}' has unknown keys: {keys}")
+    if raw.get("name", name) != name:
+        raise ModelError(f"the furniture metadata '{yaml_path}' must be named '{name}'")
     try:
         parts = tuple(_as_part(p, name) for p in raw["parts"])
-        sdf_url = str(raw["sdf"])
         raw_connections = raw.get("connections") or []
         interchangeable = tuple(tuple(str(n) for n in g) for g in raw.get("interchangeable", []))
     except (KeyError, TypeError, AttributeError) as e:
-        raise ModelError(f"cannot read furniture metadata '{path}' ({e})") from None
+        raise ModelError(f"cannot read furniture metadata '{yaml_path}' ({e})") from None
     by_name = {p.name: p for p in parts}
-    if len(by_name) != len(parts) or raw.get("name") != name:
-        raise ModelError(f"furniture metadata '{path}' must be named '{name}' with unique parts")
+    if len(by_name) != len(parts):
+        raise ModelError(f"the parts of '{name}' in '{yaml_path}' must have unique names")
     connections = tuple(_as_connection(c, by_name, name) for c in raw_connections)
     for group in interchangeable:
         if len(set(group)) != len(group) or not all(
@@ -292,19 +366,53 @@ def load_furniture(name: str) -> FurnitureSpec:
             raise ModelError(f"an interchangeable group of '{name}' must name distinct free parts")
         if len({replace(by_name[n], name="") for n in group}) != 1:
             raise ModelError(f"the interchangeable parts {list(group)} of '{name}' differ")
-    spec = FurnitureSpec(name, sdf_url, parts, connections, interchangeable)
-
-    frames = _sdf_frames(url_to_path(sdf_url))
+    sdf, frames = _read_sdf(sdf_path, name)
     for p in parts:
         if p.name not in frames:
-            raise ModelError(f"part '{p.name}' of '{name}' has no nested model in {sdf_url}")
+            raise ModelError(f"part '{p.name}' of '{name}' has no nested model in {sdf_path}")
         if not p.fixed and GRASP_FRAME not in frames[p.name]:
             raise ModelError(f"free part '{p.name}' of '{name}' has no '{GRASP_FRAME}' frame")
     for c in connections:
         for part, site in ((c.part, c.part_site), (c.target, c.target_site)):
             if site not in frames[part]:
                 raise ModelError(f"part '{part}' of '{name}' has no site frame '{site}'")
-    return spec
+    return FurnitureSpec(name, sdf, parts, connections, interchangeable, str(yaml_path))
+
+
+def _read_sdf(path: Path, name: str) -> tuple[str, dict[str, set[str]]]:
+    """The SDFormat text of piece `name`, with each relative URI made absolute (the text is
+    parsed from a string, in workers too), and its nested model name -> frame names."""
+    try:
+        text = read_bounded(path, MAX_SDF_BYTES).decode("utf-8")
+        root = ET.fromstring(text)
+    except (OSError, UnicodeDecodeError, ET.ParseError) as e:
+        why = e.strerror if isinstance(e, OSError) and e.strerror else e
+        raise ModelError(f"cannot read the furniture model '{path}': {why}") from None
+    top = root.find("model")
+    if top is None or top.get("name") != name:
+        raise ModelError(f"the furniture model '{path}' needs one top-level <model name='{name}'>")
+    relative = [u for u in root.iter("uri") if u.text and "://" not in u.text.strip()]
+    for uri in relative:
+        uri.text = (path.parent.resolve() / uri.text.strip()).as_uri()
+    if relative:
+        ET.register_namespace("drake", "http://drake.mit.edu")
+        text = ET.tostring(root, encoding="unicode")
+    frames = {
+        m.get("name"): {f.get("name") for f in m.findall("frame")} for m in top.findall("model")
+    }
+    return text, frames
+
+
+def check_actions(spec: FurnitureSpec, actions: Iterable[str]) -> None:
+    """Raise ModelError unless every connection of `spec` uses one of `actions` (the basis's
+    connect actions)."""
+    known = tuple(actions)
+    for c in spec.connections:
+        if c.action not in known:
+            raise ModelError(
+                f"connection {c.part} -> {c.target} of '{spec.name}' has action '{c.action}', "
+                f"which the basis does not define; it has: {', '.join(known)}"
+            )
 
 
 def make_parser(plant: MultibodyPlant) -> Parser:
@@ -323,7 +431,7 @@ def add_furniture(
     The parts are free bodies at the SDFormat's default layout (a row along y, resting on
     z = 0 of the world); the caller sets their poses.
     """
-    instances = parser.AddModels(url=spec.sdf_url)
+    instances = parser.AddModelsFromString(spec.sdf, "sdf")
     by_part = {}
     for instance in instances:
         scoped = plant.GetModelInstanceName(instance)
@@ -331,7 +439,7 @@ def add_furniture(
             by_part[scoped.rsplit("::", 1)[1]] = instance
     missing = [p.name for p in spec.parts if p.name not in by_part]
     if missing:
-        raise ModelError(f"{spec.sdf_url} lacks the parts: {', '.join(missing)}")
+        raise ModelError(f"the model of '{spec.name}' lacks the parts: {', '.join(missing)}")
     return {p.name: by_part[p.name] for p in spec.parts}
 
 
@@ -343,7 +451,7 @@ def part_sdf(spec: FurnitureSpec, part: str) -> str:
     """
     spec.part(part)
     ET.register_namespace("drake", "http://drake.mit.edu")
-    root = ET.parse(url_to_path(spec.sdf_url)).getroot()
+    root = ET.fromstring(spec.sdf)
     for model in root.iter("model"):
         if model.get("name") == part and model is not root.find("model"):
             for pose in model.findall("pose"):
@@ -351,4 +459,4 @@ def part_sdf(spec: FurnitureSpec, part: str) -> str:
             sdf = ET.Element("sdf", version=root.get("version", "1.9"))
             sdf.append(model)
             return ET.tostring(sdf, encoding="unicode")
-    raise ModelError(f"{spec.sdf_url} has no nested model {part!r}")
+    raise ModelError(f"the model of '{spec.name}' has no nested model {part!r}")

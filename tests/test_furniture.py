@@ -18,7 +18,6 @@ from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 
 from ccb.errors import ModelError
 from ccb.models.furniture import (
-    FURNITURE_NAMES,
     GRASP_FRAME,
     WORK_TABLE_HEIGHT,
     WORK_TABLE_URL,
@@ -26,6 +25,7 @@ from ccb.models.furniture import (
     add_furniture,
     decode_site_name,
     encode_site_name,
+    furniture_names,
     load_furniture,
     make_parser,
     package_map_dir,
@@ -73,7 +73,7 @@ def rest_layout(spec: FurnitureSpec) -> dict[str, RigidTransform]:
     return poses
 
 
-@pytest.fixture(scope="module", params=FURNITURE_NAMES)
+@pytest.fixture(scope="module", params=furniture_names())
 def world(request) -> World:
     spec = load_furniture(request.param)
     builder = DiagramBuilder()
@@ -146,7 +146,7 @@ def test_site_name_fields():
         1,
     )
     assert decode_site_name("leg3-top____conn_site4").angles == ()
-    for name in FURNITURE_NAMES:
+    for name in furniture_names():
         for c in load_furniture(name).connections:
             assert encode_site_name(decode_site_name(c.part_site).ikea) == c.part_site
             assert c.angles == decode_site_name(c.target_site).angles
@@ -171,7 +171,7 @@ def test_decode_rejects_malformed(bad):
 
 def test_unknown_furniture_is_one_sentence():
     with pytest.raises(
-        ModelError, match=r"unknown furniture 'sofa'; choose one of: swivel_chair, table"
+        ModelError, match=r"unknown furniture 'sofa'; choose one of: stool, swivel_chair, table"
     ):
         load_furniture("sofa")
     with pytest.raises(ModelError, match="has no part 'wheel'"):

@@ -152,19 +152,13 @@ def test_a_deeply_nested_scenario_file_is_one_sentence(tmp_path):
     assert "nested too deeply" in refused(ccb("station", "--scenario", str(path)))
 
 
-def test_a_furniture_yaml_with_aliases_is_a_model_error(tmp_path, monkeypatch):
-    (tmp_path / "furniture").mkdir()
-    (tmp_path / "furniture" / "table.yaml").write_text(
-        anchors(7) + "name: table\nsdf: package://ccb/furniture/table.sdf\nparts: *g\n"
+def test_a_furniture_yaml_with_aliases_is_a_model_error(tmp_path):
+    (tmp_path / "aliased.sdf").write_text(
+        (furniture_module.SHIPPED_DIR / "table.sdf").read_text().replace('"table"', '"aliased"')
     )
-    monkeypatch.setattr(furniture_module, "package_map_dir", lambda: tmp_path)
-    furniture_module.load_furniture.cache_clear()
-    try:
-        with pytest.raises(ModelError, match=r"aliases \(\*name\) are not allowed"):
-            furniture_module.load_furniture("table")
-    finally:
-        monkeypatch.undo()
-        furniture_module.load_furniture.cache_clear()
+    (tmp_path / "aliased.yaml").write_text(anchors(7) + "name: aliased\nparts: *g\n")
+    with pytest.raises(ModelError, match=r"aliases \(\*name\) are not allowed"):
+        furniture_module.load_furniture("aliased", [tmp_path])
 
 
 # ---- 2. every Scenario field is checked for type and range ---------------------------------

@@ -18,12 +18,12 @@ from ccb.models.baxter import (
     finger_joint_names,
     gripper_frame_name,
 )
-from ccb.models.furniture import FURNITURE_NAMES, load_furniture
+from ccb.models.furniture import furniture_names, load_furniture
 
 TABLE_TOP = Scenario().work_table_height
 
 
-@pytest.fixture(scope="module", params=FURNITURE_NAMES)
+@pytest.fixture(scope="module", params=furniture_names())
 def station(request):
     return build_station(Scenario(furniture=request.param, seed=1))
 
@@ -150,7 +150,7 @@ def _gripper_can_reach(plant, X_WG) -> bool:
     return False
 
 
-@pytest.mark.parametrize("furniture", FURNITURE_NAMES)
+@pytest.mark.parametrize("furniture", furniture_names())
 def test_random_placements_are_collision_free_and_reachable(furniture):
     plant, _ = baxter_control_plant()
     spec = load_furniture(furniture)

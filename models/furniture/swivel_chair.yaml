@@ -5,7 +5,6 @@
 # rest_height [m]: height of the part frame above the table surface when the part rests upright.
 # Sites: '<A>-<B>,<angles>,conn_site<N>' with each ',' written '__' and the angles [deg] '_'.
 name: swivel_chair
-sdf: package://ccb/furniture/swivel_chair.sdf
 parts:
   - {name: base, fixed: true, footprint_radius: 0.17, rest_height: 0.0}
   - {name: column, fixed: false, grip_width: 0.030, footprint_radius: 0.03, rest_height: 0.0}

@@ -5,7 +5,6 @@
 # rest_height [m]: height of the part frame above the table surface when the part rests upright.
 # Sites: '<A>-<B>,<angles>,conn_site<N>' with each ',' written '__'; no angles = any rotation.
 name: table
-sdf: package://ccb/furniture/table.sdf
 parts:
   - {name: top, fixed: true, footprint_radius: 0.33, rest_height: 0.0}
   - {name: leg0, fixed: false, grip_width: 0.034, footprint_radius: 0.035, rest_height: 0.0}
