@@ -234,15 +234,26 @@ def _add_plan(sub) -> None:
     p.add_argument(
         "--goal-scene", type=_path, help="infer the goal from this assembled scene (YAML)"
     )
+    p.add_argument(
+        "--domain-out", type=_path, metavar="FILE",
+        help="write the PDDL domain generated from the basis here (before planning)",
+    )  # fmt: skip
     p.add_argument("--json", type=_path, help="write the plan here")
     p.set_defaults(run=_run_plan)
 
 
 def _run_plan(args) -> dict:
     from ccb.models.furniture import load_furniture
-    from ccb.pddl import plan
+    from ccb.pddl import domain_pddl, plan
 
     spec = load_furniture(args.furniture)
+    if args.domain_out is not None:  # before planning: if no plan is found, it shows why
+        from ccb.io import atomic_write_text
+
+        try:
+            atomic_write_text(args.domain_out, domain_pddl())
+        except OSError as e:
+            raise CcbError(f"cannot write {args.domain_out}: {e.strerror or e}") from None
     if args.goal_scene is None:
         goal = tuple((c.part, c.target) for c in spec.connections)
     else:
@@ -256,6 +267,8 @@ def _run_plan(args) -> dict:
         f"{len(found.actions)} actions for {spec.name} in {found.planning_s * 1e3:.1f} ms; goal: "
         + ", ".join(f"{part} → {target}" for part, target in goal)
     )
+    if args.domain_out is not None:
+        print(f"domain: {args.domain_out}")
     return {
         "furniture": spec.name,
         "plan": [str(a) for a in found.actions],
@@ -391,6 +404,7 @@ def _check_files(args) -> None:
         trials = _trials_path(args)
         outputs |= {"the trials file": trials, "the trials file's lock": lock_path(trials)}
     outputs |= {"--json": getattr(args, "json", None), "--record": getattr(args, "record", None)}
+    outputs["--domain-out"] = getattr(args, "domain_out", None)
     inputs = {f"--estimates {p}": p for p in getattr(args, "estimates", [])}
     for flag in ("scenario", "goal_scene"):
         inputs[f"--{flag.replace('_', '-')}"] = getattr(args, flag, None)

@@ -1,10 +1,12 @@
 """Symbolic task planning: furniture scenes as PDDL, solved in-process by pyperplan.
 
 A furniture spec is anything with ``name``, ``parts`` (each with ``name`` and ``fixed``) and
-``connections`` (each with ``part``, ``target``, ``action`` in {"insert", "screw"},
-``part_site`` and ``target_site``). The domain (``ccb/data/assembly_domain.pddl``) models a
-one-handed robot; goals come from the connection graph or, as in semantic robot programming,
-are inferred from an assembled example scene (:func:`infer_goal`).
+``connections`` (each with ``part``, ``target``, ``action``, ``part_site`` and
+``target_site``; ``action`` is a connect action of the basis, e.g. insert or screw). The
+domain of a one-handed robot is generated from the causal control basis
+(:func:`domain_pddl`): its temporal graphs are the actions, so a connect action added to a
+basis is plannable with no other file. Goals come from the connection graph or, as in
+semantic robot programming, are inferred from an assembled example scene (:func:`infer_goal`).
 """
 
 from __future__ import annotations
@@ -17,7 +19,6 @@ import re
 import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -33,11 +34,10 @@ from pyperplan.search import (
     weighted_astar_search,
 )
 
+from ccb.basis import CausalControlBasis, TemporalGraph, default_basis, predicate_name
 from ccb.checks import is_finite
 from ccb.errors import PlanningError
 from ccb.io import load_yaml
-
-CONNECT_ACTIONS = ("insert", "screw")
 
 HEURISTICS = {
     "hff": relaxation.hFFHeuristic,
@@ -84,9 +84,80 @@ class Plan:
         return "\n".join(map(str, self.actions))
 
 
-def domain_pddl() -> str:
-    """The assembly domain shipped with ccb."""
-    return (resources.files("ccb") / "data" / "assembly_domain.pddl").read_text(encoding="utf-8")
+def domain_pddl(basis: CausalControlBasis | None = None) -> str:
+    """The STRIPS domain (``:strips :typing``, what pyperplan reads) generated from
+    ``basis``, by default the shipped one (:func:`ccb.basis.default_basis`).
+
+    Each temporal graph is an action, its parameters ranging over the parts (type
+    ``part``). Its steps run in order over a symbolic state: the action's precondition is
+    what a step needs that no earlier step of the action established (``at-pose(?obj,
+    ready)`` after ``move ready`` is internal), its effect the state's net change. The
+    acted-on object ``?obj`` is the first parameter and the target the second, as the
+    supervisor reads an action's arguments; a causal graph's variables bind to the
+    parameters by name. What each step kind means:
+
+    - ``gripper_close`` grasps ``?obj``: needs ``hand-empty`` and ``on-table(?obj)``; gives
+      ``holding(?obj)``, not ``hand-empty``, not ``on-table(?obj)``.
+    - ``gripper_open`` releases ``?obj`` when the state holds it: gives ``hand-empty``, not
+      ``holding(?obj)``, and ``on-table(?obj)`` unless a connect step joined it. On a hand
+      not known to hold ``?obj`` it gives only not ``holding(?obj)``: it would drop anything
+      else held, so a later grasp needs ``hand-empty`` from the start (pick-up).
+    - ``move X`` gives ``at-pose(?obj, X)`` and ends ``?obj``'s other poses.
+    - ``compose`` needs its causal graph's preconditions and gives its effects.
+    - ``connect`` joins the held ``?obj`` onto a grounded ``?target`` where the furniture
+      has that connection: needs ``holding(?obj)``, ``grounded(?target)`` and
+      ``can-<action>(?obj, ?target)`` (the action owning the step; :func:`problem_pddl`
+      writes these facts from the connections); gives ``connected(?obj, ?target)`` and
+      ``grounded(?obj)``. The actions with a connect step are :func:`connect_actions`.
+    - ``controller`` moves to a goal bound at run time: no symbolic change.
+    - ``action Y`` runs Y's steps in place; Y's parameters must be the caller's, by name.
+
+    Arguments that are not parameters: a constant (``ready``) or a variable that is no
+    parameter (``?theta``, ``?goal``) names a pose or an angle, which no PDDL object
+    stands for. A fact with one is kept inside the action: as an effect it is left out of
+    the domain (``screwed(?obj, ?theta)``); as a precondition an earlier step of the action
+    must establish it. Effects on parts that nothing needs (``aligned``) stay: pyperplan's
+    relevance analysis prunes them, so they cost nothing.
+
+    The scene's predicates (``hand-empty``, ``holding``, ``on-table``, ``grounded``,
+    ``connected``) and each connect action's ``can-<action>`` are always declared. Raises
+    PlanningError, one sentence, for a basis PDDL cannot state: a precondition on a pose or
+    angle that no earlier step establishes, one an earlier step undoes, a name that is no
+    PDDL name (or twins another in all but case), a predicate with two arities, a step
+    lacking the parameter it acts on.
+    """
+    basis = _basis(basis)
+    schemas = _schemas(basis)
+    lines = [
+        f"; Generated by ccb.pddl.domain_pddl from the causal control basis {basis.hash[:12]}:",
+        "; one action per temporal graph (see domain_pddl's docstring for what steps mean).",
+        "(define (domain assembly)",
+        "  (:requirements :strips :typing)",
+        "  (:types part)",
+        "  (:predicates",
+        *(f"    {_declaration(name, args)}" for name, args in _arities(schemas).items()),
+    ]
+    lines[-1] += ")"
+    for s in schemas:
+        effect = [*map(_atom, s.adds), *(f"(not {_atom(f)})" for f in s.dels)]
+        lines += [
+            "",
+            f"  ; {s.name}: {s.steps}",
+            f"  (:action {s.name}",
+            f"    :parameters ({' '.join(f'?{p} - part' for p in s.params)})",
+            f"    :precondition {_and(map(_atom, s.needs))}",
+            f"    :effect {_and(effect)})",
+        ]
+    return "\n".join(lines) + ")\n"
+
+
+def connect_actions(basis: CausalControlBasis | None = None) -> tuple[str, ...]:
+    """The actions of ``basis`` (default: the shipped one) that make a furniture connection:
+    those with a connect step of their own, in declaration order. A connection's ``action``
+    must be one of them. Refuses a basis :func:`domain_pddl` refuses, with its sentence."""
+    schemas = _schemas(_basis(basis))
+    _arities(schemas)  # the whole domain checked, whichever is asked first
+    return tuple(s.name for s in schemas if s.connects)
 
 
 def problem_pddl(
@@ -94,14 +165,24 @@ def problem_pddl(
     goal: Iterable[tuple[str, str]] | None = None,
     connected: Iterable[tuple[str, str]] = (),
     holding: str | None = None,
+    basis: CausalControlBasis | None = None,
 ) -> str:
-    """The PDDL problem of assembling ``spec`` from a scene.
+    """The PDDL problem of assembling ``spec`` from a scene, for the domain of ``basis``
+    (:func:`domain_pddl`; default: the shipped basis).
 
     The scene: the ``connected`` (part, target) pairs hold, ``holding`` is in the hand, and
     every other non-fixed part lies free on the table. The goal is the (part, target) pairs
-    of ``goal``, by default every connection of the furniture.
+    of ``goal``, by default every connection of the furniture. Each connection's action
+    must be one of the basis's :func:`connect_actions`.
     """
     names = _part_names(spec)
+    actions = connect_actions(basis)
+    for c in spec.connections:
+        if c.action not in actions:
+            raise PlanningError(
+                f"Connection {c.part}->{c.target} of {spec.name} has action {c.action!r}, "
+                f"not a connect action of the basis ({', '.join(actions) or 'it has none'})."
+            )
     fixed = {p.name for p in spec.parts if p.fixed}
     goal = _pairs(
         spec, "goal", [(c.part, c.target) for c in spec.connections] if goal is None else goal
@@ -139,8 +220,10 @@ def plan(
     holding: str | None = None,
     heuristic: str = "hff",
     search: str = "astar",
+    basis: CausalControlBasis | None = None,
 ) -> Plan:
-    """Plan the assembly of ``spec`` from a scene (see :func:`problem_pddl`)."""
+    """Plan the assembly of ``spec`` from a scene (see :func:`problem_pddl`) in the domain
+    generated from ``basis`` (:func:`domain_pddl`; default: the shipped basis)."""
     if not all(hasattr(spec, a) for a in ("name", "parts", "connections")):
         raise PlanningError(f"plan takes a furniture spec (load_furniture(name)), not {spec!r}.")
     for role, pairs in (("goal", goal), ("connected", connected)):
@@ -149,8 +232,10 @@ def plan(
     for what, value, known in (("heuristic", heuristic, HEURISTICS), ("search", search, SEARCHES)):
         if not isinstance(value, str):
             raise PlanningError(f"Unknown {what} {value!r}; choose one of {sorted(known)}.")
-    problem = problem_pddl(spec, goal, connected, holding)
-    found = plan_pddl(domain_pddl(), problem, heuristic, search)
+    domain = domain_pddl(basis)
+    found = plan_pddl(
+        domain, problem_pddl(spec, goal, connected, holding, basis), heuristic, search
+    )
     by_key = {n.lower(): n for n in _part_names(spec)}  # pyperplan lower-cases names
     actions = tuple(Action(a.name, tuple(by_key[x] for x in a.args)) for a in found.actions)
     return Plan(actions, found.planning_s)
@@ -301,6 +386,225 @@ class _Furniture:
     connections: tuple[_Connection, ...]
 
 
+# ---- the domain, generated from the basis ---------------------------------------------
+
+_Fact = tuple[str, tuple[str, ...]]  # (predicate, arguments): ("holding", ("?obj",))
+# The scene's predicates, as problem_pddl writes them: every domain declares them.
+_WORLD = {
+    "hand-empty": (),
+    "holding": ("?obj",),
+    "on-table": ("?obj",),  # free: loose on the table, not held, not connected
+    "grounded": ("?obj",),  # fixed, or connected to something grounded
+    "connected": ("?obj", "?target"),
+}
+# Words of PDDL's own syntax, which no predicate or action may be called.
+_KEYWORDS = frozenset(
+    "and or not imply either exists forall when define domain problem object".split()
+)
+
+
+@dataclass(frozen=True)
+class _Schema:
+    """One generated action: its parameters, what it needs, adds and deletes."""
+
+    name: str
+    params: tuple[str, ...]
+    needs: tuple[_Fact, ...]
+    adds: tuple[_Fact, ...]
+    dels: tuple[_Fact, ...]
+    connects: bool  # a connect step of its own: it joins a connection `can-<name>` allows
+    steps: str  # the temporal graph, for a comment
+
+
+def _basis(basis) -> CausalControlBasis:
+    if basis is None:
+        return default_basis()
+    if not isinstance(basis, CausalControlBasis):
+        raise PlanningError(f"A domain is generated from a CausalControlBasis, not {basis!r}.")
+    return basis
+
+
+def _schemas(basis: CausalControlBasis) -> tuple[_Schema, ...]:
+    schemas = tuple(_schema(basis, g) for g in basis.temporal_graphs)
+    if not schemas:
+        raise PlanningError("The basis has no temporal graphs, so it has no actions to plan.")
+    _no_case_twins([s.name for s in schemas], "action names")
+    return schemas
+
+
+def _schema(basis: CausalControlBasis, graph: TemporalGraph) -> _Schema:
+    """Run ``graph``'s steps over a symbolic state (see :func:`domain_pddl`)."""
+    where = f"action '{graph.action}'"
+    _pddl_name(graph.action, f"The name of {where}")
+    for p in graph.params:
+        _pddl_name(p, f"Parameter '{p}' of {where}", keyword=False)  # written ?p
+    _no_case_twins(graph.params, f"parameters of {where}")
+    state: dict[_Fact, bool] = {}  # what the steps so far made true, or false
+    needs: list[_Fact] = []
+    changed: list[_Fact] = []  # in the order of first change
+    joined: set[str] = set()  # objects a connect step joined: released, they stay put
+    connects = False
+
+    def need(fact: _Fact, at: str) -> None:
+        if fact in state:  # an earlier step established (or undid) it: internal
+            if not state[fact]:
+                raise PlanningError(
+                    f"{at} needs {_text(fact)}, which an earlier step undoes, so the action "
+                    "can never run."
+                )
+            return
+        stray = _stray(fact, graph.params)
+        if stray is not None:
+            raise PlanningError(
+                f"{at} needs {_text(fact)}, which no earlier step establishes and which "
+                f"PDDL cannot state: '{stray}' is not a parameter of {where}."
+            )
+        needs.append(fact)
+        state[fact] = True
+
+    def give(fact: _Fact, value: bool = True) -> None:
+        state[fact] = value
+        if fact not in changed:
+            changed.append(fact)
+
+    for step, owner, at in _expand(basis, graph, where):
+        roles = [f"?{p}" for p in owner.params[:2]]
+        wants = {"connect": 2, "gripper_open": 1, "gripper_close": 1, "move": 1}
+        if len(roles) < wants.get(step.kind, 0):
+            which = "a second parameter (the target)" if roles else "a parameter (the object)"
+            raise PlanningError(f"{at} acts on {which}, which {where} lacks.")
+        obj, target = (roles + [None, None])[:2]
+        if step.kind == "gripper_close":
+            need(("hand-empty", ()), at)
+            need(("on-table", (obj,)), at)
+            give(("holding", (obj,)))
+            give(("hand-empty", ()), False)
+            give(("on-table", (obj,)), False)
+        elif step.kind == "gripper_open":
+            if state.get(("holding", (obj,))):
+                give(("hand-empty", ()))
+                if obj not in joined:
+                    give(("on-table", (obj,)))
+            give(("holding", (obj,)), False)
+        elif step.kind == "move":
+            for fact in [f for f in state if f[0] == "at-pose" and f[1][:1] == (obj,)]:
+                give(fact, False)
+            give(("at-pose", (obj, step.target)))
+        elif step.kind == "compose":
+            causal = basis.causal(step.target or owner.action)
+            for text in causal.preconditions:
+                need(_fact(text), f"{at} (causal graph '{causal.name}')")
+            for text in causal.effects:
+                give(_fact(text))
+        elif step.kind == "connect":
+            need(("holding", (obj,)), at)
+            need(("grounded", (target,)), at)
+            need((f"can-{owner.action}", (obj, target)), at)
+            give(("connected", (obj, target)))
+            give(("grounded", (obj,)))
+            joined.add(obj)
+            connects = connects or owner is graph
+    # The net change, on parts only: facts on poses and angles stay inside the action.
+    net = [f for f in changed if _stray(f, graph.params) is None]
+    return _Schema(
+        name=graph.action,
+        params=graph.params,
+        needs=tuple(needs),
+        adds=tuple(f for f in net if state[f] and f not in needs),
+        dels=tuple(f for f in net if not state[f]),
+        connects=connects,
+        steps=", ".join(s.text for s in graph.steps),
+    )
+
+
+def _expand(basis: CausalControlBasis, graph: TemporalGraph, where: str):
+    """(step, the temporal graph it belongs to, where it is) for ``graph``'s steps, with
+    sub-actions run in place (the basis has no cycles of them)."""
+    for i, step in enumerate(graph.steps, 1):
+        at = f"Step {i} ({step.text}) of {where}"
+        if step.kind != "action":
+            yield step, graph, at
+            continue
+        sub = basis.temporal(step.target)
+        missing = [p for p in sub.params if p not in graph.params]
+        if missing:
+            raise PlanningError(
+                f"{at} runs '{sub.action}', whose parameter '{missing[0]}' is not one of "
+                f"{where}'s {list(graph.params)}."
+            )
+        yield from _expand(basis, sub, f"action '{sub.action}' in {at[0].lower()}{at[1:]}")
+
+
+def _arities(schemas: tuple[_Schema, ...]) -> dict[str, tuple[str, ...]]:
+    """Every predicate the domain declares, with the arguments of its first use: the
+    scene's, each connecting action's ``can-<action>``, then the basis's."""
+    declared = dict(_WORLD)
+    declared |= {f"can-{s.name}": ("?obj", "?target") for s in schemas if s.connects}
+    for s in schemas:
+        for name, args in (*s.needs, *s.adds, *s.dels):
+            _pddl_name(name, f"Predicate '{name}' of action '{s.name}'")
+            known = declared.setdefault(name, args)
+            if len(known) != len(args):
+                raise PlanningError(
+                    f"Predicate '{name}' has {len(args)} arguments in action '{s.name}' and "
+                    f"{len(known)} elsewhere; a PDDL predicate has one arity."
+                )
+    _no_case_twins(declared, "predicates")
+    return declared
+
+
+def _fact(predicate: str) -> _Fact:
+    """A basis predicate (canonical, ``at-pose(?obj, ready)``) as a fact."""
+    name = predicate_name(predicate)
+    inner = predicate[len(name) + 1 : -1]
+    return name, tuple(inner.split(", ")) if inner else ()
+
+
+def _stray(fact: _Fact, params: tuple[str, ...]) -> str | None:
+    """The first argument of ``fact`` that is no parameter (a constant, another variable)."""
+    return next((a for a in fact[1] if a[:1] != "?" or a[1:] not in params), None)
+
+
+def _text(fact: _Fact) -> str:
+    return f"{fact[0]}({', '.join(fact[1])})" if fact[1] else fact[0]
+
+
+def _and(atoms) -> str:
+    return f"(and {' '.join(atoms)})".replace("(and )", "(and)")
+
+
+def _atom(fact: _Fact) -> str:
+    return f"({' '.join((fact[0], *fact[1]))})"
+
+
+def _declaration(name: str, args: tuple[str, ...]) -> str:
+    if len(set(args)) != len(args):  # p(?obj, ?obj) at first use: declare distinct names
+        args = tuple(f"?x{i}" for i in range(1, len(args) + 1))
+    return f"({' '.join((name, *(f'{a} - part' for a in args)))})"
+
+
+def _pddl_name(name: str, what: str, keyword: bool = True) -> None:
+    if not _NAME.match(name) or (keyword and name.lower() in _KEYWORDS):
+        raise PlanningError(
+            f"{what} cannot be written in PDDL, which needs a name of ASCII letters, digits, "
+            "'-' and '_' that starts with a letter and is no keyword."
+        )
+
+
+def _no_case_twins(names, what: str) -> None:
+    seen: dict[str, str] = {}
+    for name in names:
+        twin = seen.setdefault(name.lower(), name)
+        if twin != name:
+            raise PlanningError(
+                f"The {what} include '{twin}' and '{name}', which differ only in case "
+                "(PDDL ignores case)."
+            )
+
+
+# ---- helpers --------------------------------------------------------------------------
+
+
 class _FromPyperplan(logging.Filter):
     def filter(self, record: logging.LogRecord) -> bool:
         return not record.pathname.startswith(_PYPERPLAN_DIR)
@@ -331,11 +635,6 @@ def _part_names(spec) -> list[str]:
     for c in spec.connections:
         for end in (c.part, c.target):
             _check_part(spec, "connected", end, names)
-        if c.action not in CONNECT_ACTIONS:
-            raise PlanningError(
-                f"Connection {c.part}->{c.target} of {spec.name} has action {c.action!r}, "
-                f"not one of {CONNECT_ACTIONS}."
-            )
     return names
 
 

@@ -3,14 +3,24 @@
 import logging
 import statistics
 import sys
+import textwrap
 from dataclasses import dataclass
+from importlib import resources
 
 import numpy as np
 import pytest
 
+from ccb.basis import CausalControlBasis, default_basis
 from ccb.errors import PlanningError
+from ccb.models.furniture import load_furniture
 from ccb.pddl import (
+    HEURISTICS,
+    SEARCHES,
     Action,
+    _Connection,
+    _Furniture,
+    _Part,
+    connect_actions,
     domain_pddl,
     generated_table,
     infer_goal,
@@ -135,7 +145,7 @@ def test_unsolvable_goal_is_a_planning_error():
         "(define (domain assembly) (:predicates (p ?x - widget)))",  # unknown type
         "",
         domain_pddl().replace(":action insert", ":actoin insert"),
-        domain_pddl().replace("(and (hand-empty)", "(and (not (holding ?p)) (hand-empty)"),
+        domain_pddl().replace("(and (hand-empty)", "(and (not (holding ?obj)) (hand-empty)"),
     ],
 )
 def test_malformed_pddl_is_a_planning_error_not_an_exit(domain):
@@ -252,3 +262,243 @@ def test_generated_table_16_plans_and_is_timed():
     print(f"table_16 planning_s median {statistics.median(p.planning_s for p in runs):.4f}")
     with pytest.raises(PlanningError):
         generated_table(0)
+
+
+# ---- the domain generated from the basis --------------------------------------------------
+
+# The hand-written ccb/data/assembly_domain.pddl that the generated domain replaced, verbatim:
+# the reference the generated domain must plan exactly as.
+HAND_WRITTEN_DOMAIN = """\
+; Furniture assembly by a one-handed robot, in STRIPS with typing (what pyperplan 2.1 reads).
+; Parts are picked up one at a time and connected by insert or screw; connecting releases
+; the part. A part may be connected only onto a grounded target: a fixed jig on the work
+; table, or a part already connected to something grounded (so the column goes in before
+; the seat). STRIPS has no negation, so "free" is the positive fact on-table.
+(define (domain assembly)
+  (:requirements :strips :typing)
+  (:types part)
+  (:predicates
+    (hand-empty)
+    (holding ?p - part)
+    (on-table ?p - part)              ; free: loose on the table, not held, not connected
+    (grounded ?p - part)              ; fixed, or connected to something grounded
+    (connected ?p - part ?t - part)
+    (can-insert ?p - part ?t - part)  ; static: the furniture's connection graph
+    (can-screw ?p - part ?t - part))  ; static: the furniture's connection graph
+
+  (:action pick-up
+    :parameters (?p - part)
+    :precondition (and (hand-empty) (on-table ?p))
+    :effect (and (holding ?p) (not (hand-empty)) (not (on-table ?p))))
+
+  (:action insert
+    :parameters (?p - part ?t - part)
+    :precondition (and (holding ?p) (can-insert ?p ?t) (grounded ?t))
+    :effect (and (connected ?p ?t) (grounded ?p) (hand-empty) (not (holding ?p))))
+
+  (:action screw
+    :parameters (?p - part ?t - part)
+    :precondition (and (holding ?p) (can-screw ?p ?t) (grounded ?t))
+    :effect (and (connected ?p ?t) (grounded ?p) (hand-empty) (not (holding ?p)))))
+"""
+
+PLANNERS = [(h, s) for s in SEARCHES for h in (["hff"] if s in ("bfs", "ids") else HEURISTICS)]
+CHAIR_MODEL, TABLE_MODEL = load_furniture("swivel_chair"), load_furniture("table")
+SCENES = {
+    "chair": (CHAIR, {}),
+    "chair model": (CHAIR_MODEL, {}),
+    "table": (TABLE, {}),
+    "table model": (TABLE_MODEL, {}),
+    "table_1": (generated_table(1), {}),
+    "table_3": (generated_table(3), {}),
+    "table_6": (generated_table(6), {}),
+    "chair, column goal": (CHAIR, {"goal": [("column", "base")]}),
+    "chair, column in": (CHAIR, {"connected": [("column", "base")]}),
+    "chair, column in, seat held": (CHAIR, {"connected": [("column", "base")], "holding": "seat"}),
+    "chair, column held": (CHAIR, {"holding": "column"}),
+    "chair, seat held": (CHAIR, {"holding": "seat"}),  # unreachable: the hand is full
+    "chair, seat onto base": (CHAIR, {"goal": [("seat", "base")]}),  # unreachable
+    "table, two in, one held": (
+        TABLE, {"connected": [("leg0", "top"), ("leg1", "top")], "holding": "leg2"}
+    ),
+    "table, one leg": (TABLE, {"goal": [("leg3", "top")], "holding": "leg1"}),
+    "table, done": (TABLE, {"connected": [(f"leg{i}", "top") for i in range(4)]}),
+}  # fmt: skip
+
+
+def outcome(domain, problem, heuristic, search):
+    """The plan's actions, or the refusal when there is none."""
+    try:
+        return plan_pddl(domain, problem, heuristic, search).actions
+    except PlanningError as e:
+        return str(e)
+
+
+@pytest.mark.parametrize("scene", SCENES)
+def test_the_generated_domain_plans_as_the_hand_written_one(scene):
+    spec, kwargs = SCENES[scene]
+    problem = problem_pddl(spec, **kwargs)
+    generated = domain_pddl()
+    for heuristic, search in PLANNERS:
+        want = outcome(HAND_WRITTEN_DOMAIN, problem, heuristic, search)
+        assert outcome(generated, problem, heuristic, search) == want, (heuristic, search)
+    if scene == "chair":  # plan() is the generated domain
+        assert plan(spec).actions == plan_pddl(HAND_WRITTEN_DOMAIN, problem).actions
+
+
+def test_the_generated_domain_states_the_hand_written_actions():
+    text = domain_pddl()
+    assert text == domain_pddl(default_basis())
+    assert default_basis().hash[:12] in text.splitlines()[0]
+    assert connect_actions() == ("insert", "screw")
+    pick_up, insert = text.split("(:action ")[1:3]
+    assert "(and (hand-empty) (on-table ?obj))" in pick_up
+    assert "(and (holding ?obj) (not (hand-empty)) (not (on-table ?obj))))" in pick_up
+    # at-pose(?obj, ready) is the action's own (after move ready); screwed(?obj, ?theta) is
+    # about an angle, no part: neither is PDDL.
+    assert "at-pose" not in text and "screwed" not in text and "?theta" not in text
+    assert "(and (holding ?obj) (grounded ?target) (can-insert ?obj ?target))" in insert
+    assert "(grounded ?obj) (hand-empty) (not (holding ?obj))" in insert
+    assert not list(resources.files("ccb").joinpath("data").glob("*.pddl"))
+
+
+PLACE = """\
+  place:
+    connect: true
+    preconditions: ["holding(?obj)", "at-pose(?obj, ready)"]
+    controllers: [pos, rot]
+    effects: ["placed(?obj, ?target)"]
+"""
+PLACE_STEPS = """\
+  place:
+    params: [obj, target]
+    steps: [{move: ready}, compose, connect, gripper_open]
+"""
+SHELF = _Furniture(
+    "shelf",
+    (_Part("rack", True), _Part("box", False), _Part("peg", False)),
+    (
+        _Connection("box", "rack", "place", "box-rack,site", "rack-box,site"),
+        _Connection("peg", "box", "insert", "peg-box,site", "box-peg,site"),
+    ),
+)
+
+
+def shipped_plus(tmp_path, causal: str, temporal: str) -> CausalControlBasis:
+    """The shipped basis YAML with more causal and temporal graphs (each section's last),
+    read from a file."""
+    text = resources.files("ccb").joinpath("data/furniture_basis.yaml").read_text("utf-8")
+    text = text.replace("\ntemporal_graphs:", f"{causal}\ntemporal_graphs:") + temporal
+    path = tmp_path / "basis.yaml"
+    path.write_text(text, encoding="utf-8")
+    return CausalControlBasis.from_yaml(path)
+
+
+def test_a_connect_action_added_to_the_basis_is_plannable(tmp_path):
+    basis = shipped_plus(tmp_path, PLACE, PLACE_STEPS)
+    assert connect_actions(basis) == ("insert", "screw", "place")
+    text = domain_pddl(basis)
+    assert "(:action place" in text and "(can-place ?obj - part ?target - part)" in text
+    assert "(placed ?obj ?target)" in text  # the causal graph's effect, on two parts
+    assert strs(plan(SHELF, basis=basis)) == [
+        "(pick-up box)",
+        "(place box rack)",  # the connect step grounds the box: the peg goes in after
+        "(pick-up peg)",
+        "(insert peg box)",
+    ]
+    assert (
+        strs(plan(SHELF, connected=[("box", "rack")], basis=basis))
+        == strs(plan(SHELF, basis=basis))[2:]
+    )
+    # The shipped actions plan as before in the larger domain.
+    assert strs(plan(CHAIR, basis=basis)) == strs(plan(CHAIR))
+    with pytest.raises(
+        PlanningError, match=r"action 'place', not a connect action of the basis \(insert, screw\)"
+    ):
+        plan(SHELF)
+
+
+def test_releasing_a_part_nothing_joined_puts_it_on_the_table(tmp_path):
+    causal = '  put-down: {controllers: [pos], preconditions: ["holding(?obj)"]}\n'
+    temporal = "  put-down: {params: [obj], steps: [compose, gripper_open]}\n"
+    text = domain_pddl(shipped_plus(tmp_path, causal, temporal))
+    put_down = text.split("(:action put-down")[1].split("(:action")[0]
+    assert ":precondition (and (holding ?obj))" in put_down
+    assert ":effect (and (hand-empty) (on-table ?obj) (not (holding ?obj))))" in put_down
+    assert strs(plan(CHAIR, basis=shipped_plus(tmp_path, causal, temporal), holding="seat")) == [
+        "(put-down seat)", *strs(plan(CHAIR)),
+    ]  # fmt: skip
+
+
+def unplannable(
+    causal: str,
+    steps: str = "[{move: ready}, compose, connect, gripper_open]",
+    params: str = "[obj, target]",
+    extra: str = "",
+) -> CausalControlBasis:
+    """A small basis: one connect action `join` with the given causal graph and steps."""
+    return CausalControlBasis.from_yaml(textwrap.dedent(f"""\
+        controllers:
+          pos: {{kind: pos, tolerance: 0.005}}
+        causal_graphs:
+          join: {{connect: true, controllers: [pos], {causal}}}
+        temporal_graphs:
+          join: {{params: {params}, steps: {steps}}}
+        """) + extra)  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("basis", "message"),
+    [
+        (unplannable('preconditions: ["at-pose(?obj, ready)"]', "[compose, connect]"),
+         "needs at-pose(?obj, ready), which no earlier step establishes and which PDDL "
+         "cannot state: 'ready' is not a parameter of action 'join'"),
+        (unplannable('preconditions: ["near(?obj, ?goal)"]'), "'?goal' is not a parameter"),
+        (unplannable('preconditions: ["holding(?obj, ?target)"]'),
+         "Predicate 'holding' has 2 arguments in action 'join' and 1 elsewhere"),
+        (unplannable('preconditions: ["hand-empty"]', "[gripper_close, compose]"),
+         "Step 2 (compose) of action 'join' (causal graph 'join') needs hand-empty, which an "
+         "earlier step undoes"),
+        (unplannable('effects: ["not(?obj)"]'), "Predicate 'not' of action 'join' cannot be"),
+        (unplannable('effects: ["_seen(?obj)"]'), "Predicate '_seen' of action 'join' cannot"),
+        (unplannable('effects: ["Aligned(?obj, ?target)", "aligned(?obj, ?target)"]'),
+         "predicates include 'Aligned' and 'aligned', which differ only in case"),
+        (unplannable("effects: []", params="[obj, OBJ]"),
+         "'obj' and 'OBJ', which differ only in case"),
+        (unplannable("effects: []", params="[obj]"),
+         "Step 3 (connect) of action 'join' acts on a second parameter (the target), which "
+         "action 'join' lacks"),
+        (unplannable("effects: []", params="[]"), "acts on a parameter (the object)"),
+        (unplannable("effects: []", "[{action: _carry}, compose, connect]",
+                     extra="  _carry: {params: [obj], steps: [gripper_close]}\n"),
+         "The name of action '_carry' cannot be written in PDDL"),
+        (unplannable("effects: []", "[{action: carry}, compose, connect]",
+                     extra="  carry: {params: [part], steps: [gripper_close]}\n"),
+         "Step 1 (action carry) of action 'join' runs 'carry', whose parameter 'part' is not "
+         "one of action 'join''s"),
+        (CausalControlBasis.from_yaml("controllers: {pos: {tolerance: 0.005}}"),
+         "The basis has no temporal graphs"),
+        ("not a basis", "generated from a CausalControlBasis, not 'not a basis'"),
+    ],
+)  # fmt: skip
+def test_a_basis_pddl_cannot_state_is_one_sentence(basis, message):
+    for attempt in (lambda: domain_pddl(basis), lambda: plan(CHAIR, basis=basis)):
+        with pytest.raises(PlanningError) as info:
+            attempt()
+        assert message in str(info.value) and "\n" not in str(info.value)
+
+
+def test_a_sub_action_runs_in_place():
+    basis = unplannable(
+        'preconditions: ["holding(?obj)"]',
+        "[{action: grab}, {move: ready}, compose, connect, gripper_open]",
+        extra="  grab: {params: [obj], steps: [gripper_open, gripper_close]}\n",
+    )
+    text = domain_pddl(basis)
+    join = text.split("(:action join")[1].split("(:action")[0]
+    # holding(?obj) is grab's doing, inside the action: join starts from a free part.
+    assert "(and (hand-empty) (on-table ?obj) (grounded ?target) (can-join ?obj ?target))" in join
+    assert connect_actions(basis) == ("join",)  # grab joins nothing
+    spec = _Furniture("pair", (_Part("a", True), _Part("b", False)),
+                      (_Connection("b", "a", "join", "b,s", "a,s"),))  # fmt: skip
+    assert strs(plan(spec, basis=basis)) == ["(join b a)"]

@@ -6,6 +6,7 @@ import sys
 
 import numpy as np
 import pytest
+from clitools import ccb, refused
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.plant import MultibodyPlant
 
@@ -13,6 +14,7 @@ from ccb.cli import main
 from ccb.diagrams.scene import goal_from_scene, site_offsets, site_poses
 from ccb.errors import ModelError, PlanningError
 from ccb.models.furniture import add_furniture, load_furniture, make_parser
+from ccb.pddl import domain_pddl, plan_pddl, problem_pddl
 
 CHAIR = load_furniture("swivel_chair")
 COLUMN_BASE, SEAT_COLUMN = CHAIR.connections
@@ -174,3 +176,31 @@ def test_bad_plan_input_is_one_line_and_exit_2(args, message):
     assert out.returncode == 2 and "Traceback" not in out.stderr
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0]
+
+
+def test_plan_writes_the_domain_generated_from_the_basis(tmp_path):
+    domain, report = tmp_path / "new" / "assembly.pddl", tmp_path / "plan.json"
+    out = ccb("plan", "table", "--domain-out", str(domain), "--json", str(report))
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines()[-1] == f"domain: {domain}"
+    text = domain.read_text(encoding="utf-8")
+    assert text == domain_pddl() and "(:action screw" in text
+    found = plan_pddl(text, problem_pddl(load_furniture("table")))
+    assert [str(a) for a in found.actions] == json.loads(report.read_text())["plan"]
+
+
+@pytest.mark.parametrize(
+    ("where", "words"),
+    [
+        (lambda tmp: tmp, ("--domain-out", "is a directory")),
+        (lambda tmp: tmp / "plan.json", ("--json and --domain-out are one file",)),
+        (lambda tmp: tmp / "file" / "d.pddl", ("--domain-out",)),  # below a file
+    ],
+)
+def test_a_domain_path_that_cannot_be_written_is_one_sentence(tmp_path, where, words):
+    (tmp_path / "file").write_text("")
+    out = ccb(
+        "plan", "table", "--domain-out", str(where(tmp_path)), "--json", str(tmp_path / "plan.json")
+    )
+    refused(out, *words)
+    assert out.stdout == "" and not (tmp_path / "plan.json").exists()
