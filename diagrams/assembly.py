@@ -264,7 +264,7 @@ def run_trial(
 
     basis = basis or default_basis()
     spec = load_furniture(scenario.furniture, scenario.furniture_path)
-    plan = pddl_plan(spec)
+    plan = pddl_plan(spec, basis=basis)
     selector, lookup_s = None, {}
     if method == "online":
         selector = OnlineSelector(spec, basis, plan)

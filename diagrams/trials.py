@@ -88,7 +88,7 @@ def run_trials(
     spec = load_furniture(furniture, furniture_path)  # ModelError naming it if unknown
     basis = default_basis()
     check_actions(spec, basis.connect_actions)
-    plan = pddl_plan(spec)
+    plan = pddl_plan(spec, basis=basis)
     actions = sorted({c.action for c in spec.connections})
     estimates = _selection(method, basis, actions, estimates_paths)
     settings = SupervisorSettings(retry=retry)
