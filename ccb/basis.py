@@ -338,7 +338,7 @@ class CausalControlBasis:
         """The compositions to choose among. For an action with a composition slot (or a
         causal graph name): the permutations of its controllers, e.g. 2 for insert and 6 for
         screw. With no action: the paper's A, the permutations of every non-empty subset of Φ
-        (by subset size, then declaration order; subsets of at most 4, as compositions allow)."""
+        (by subset size, then declaration order; subsets of at most MAX_CONTROLLERS)."""
         if action is None:
             return tuple(all_compositions(self.controller_names))
         if not isinstance(action, str):

@@ -1,11 +1,11 @@
 """The compiled forward kinematics of a serial chain of revolute joints: pose and Jacobian.
 
 Why it exists: a controller update needs the pose and spatial Jacobian of one frame on the
-gripper. Drake computes them in ~6 µs, but inside a walkout, where each plant step evicts
-the control plant's caches, the Python around SetPositions, CalcPoseInWorld and
-CalcJacobianSpatialVelocity cost ~50 µs an update. An arm is seven revolute joints with
-fixed transforms between them; `ccb.systems.kinematics.ArmKinematics` reads those from its
-Drake plant once, and this kernel evaluates the chain in ~1 µs.
+gripper. Drake computes them fast, but inside a walkout, where each plant step evicts the
+control plant's caches, the Python around SetPositions, CalcPoseInWorld and
+CalcJacobianSpatialVelocity costs several times the arithmetic. An arm is seven revolute
+joints with fixed transforms between them; `ccb.systems.kinematics.ArmKinematics` reads those
+from its Drake plant once, and this kernel evaluates the chain in one compiled call.
 
 The chain: X_WE(q) = A_0 Rz_0(q_0) A_1 Rz_1(q_1) ... Rz_{n-1}(q_{n-1}) A_n, where A_0 is
 X_WF_0 (the first joint's parent frame in the world), A_i = X_M_{i-1}F_i (the previous

@@ -105,6 +105,22 @@ def _add_furniture_path(p) -> None:
     )  # fmt: skip
 
 
+def _add_basis(p) -> None:
+    p.add_argument(
+        "--basis", type=_path, metavar="FILE",
+        help="a causal control basis YAML (default: the shipped furniture basis)",
+    )  # fmt: skip
+
+
+def _basis(args):
+    """The --basis file's basis, or None for the shipped one."""
+    if args.basis is None:
+        return None
+    from ccb.basis import CausalControlBasis
+
+    return CausalControlBasis.from_yaml(args.basis)
+
+
 def _furniture_path(args) -> list[str] | None:
     """The --furniture-path directories, or None when none was given."""
     return None if args.furniture_path is None else [str(d) for d in args.furniture_path]
@@ -148,7 +164,8 @@ def _add_compose(sub) -> None:
     p = sub.add_parser("compose", help="run one composition of controllers in the station")
     p.add_argument("--furniture", help=f"{PIECE} (default swivel_chair)")
     _add_furniture_path(p)
-    p.add_argument("--action", default="insert", help="a connect action: insert or screw")
+    _add_basis(p)
+    p.add_argument("--action", default="insert", help="a connect action of the basis")
     p.add_argument("--composition", required=True, help='e.g. "pos ◁ rot" (or "pos <| rot")')
     p.add_argument("--part", help="the held part (default: column for insert, leg0 for screw)")
     p.add_argument("--seed", type=_seed(), help="default 0")
@@ -172,7 +189,13 @@ def _run_compose(args) -> dict:
     )  # fmt: skip
     composition = Composition.parse(args.composition)
     r = run_compose(
-        scenario, args.action, composition, steps=args.steps, part=args.part, record=args.record
+        scenario,
+        args.action,
+        composition,
+        _basis(args),
+        steps=args.steps,
+        part=args.part,
+        record=args.record,
     )
     outcome = "met" if r["met"] else "bad progress" if r["bad_progress"] else "partial"
     potentials = ", ".join(f"{n} {v:.3g}" for n, v in r["potentials"].items())
@@ -190,7 +213,8 @@ def _add_estimate(sub) -> None:
     from ccb.estimators import MAX_STEPS, MAX_WALKOUTS, MAX_WORKERS, METHODS
 
     p = sub.add_parser("estimate", help="estimate P̂(s'|s,a) of every composition of an action")
-    p.add_argument("action", help="a connect action of the basis: insert or screw")
+    p.add_argument("action", help="a connect action of the basis (insert, screw)")
+    _add_basis(p)
     p.add_argument(
         "--walkouts", type=_integer(1, MAX_WALKOUTS), default=500, help="per composition (500)"
     )
@@ -230,20 +254,23 @@ def _add_estimate(sub) -> None:
 
 
 def _run_estimate(args) -> dict:
-    from ccb.diagrams.runner import estimate
+    from ccb.diagrams.runner import run_estimate
     from ccb.estimates import format_table
-    from ccb.estimators import checkpoint_path
+    from ccb.estimators import EstimateRequest, checkpoint_path
 
     if args.resume and args.out is None:
         raise CcbError("--resume needs --out: the checkpoint lives beside the table")
-    checkpoint = checkpoint_path(args.out) if args.out else None
+    request = EstimateRequest(
+        args.action, method=args.method, fidelity=args.fidelity, n=args.walkouts,
+        seed=args.seed, steps=args.steps, starts=args.starts, ready_noise=args.ready_noise,
+        time_step=args.time_step, furniture=args.furniture,
+        furniture_path=tuple(map(str, args.furniture_path or ())),
+    )  # fmt: skip
     started = time.perf_counter()
-    table = estimate(
-        None, args.action, method=args.method, fidelity=args.fidelity, n=args.walkouts,
-        seed=args.seed, steps=args.steps, workers=args.workers, scheduler=args.scheduler,
-        checkpoint=checkpoint, resume=args.resume, progress=not args.quiet,
-        furniture=args.furniture, furniture_path=args.furniture_path or (), starts=args.starts,
-        ready_noise=args.ready_noise, time_step=args.time_step,
+    table = run_estimate(
+        request, _basis(args), workers=args.workers, scheduler=args.scheduler,
+        checkpoint=checkpoint_path(args.out) if args.out else None, resume=args.resume,
+        progress=not args.quiet,
     )  # fmt: skip
     wall = time.perf_counter() - started
     if args.out:
@@ -259,6 +286,7 @@ def _add_plan(sub) -> None:
     p = sub.add_parser("plan", help="plan the symbolic assembly of a furniture with pyperplan")
     p.add_argument("furniture", help=PIECE)
     _add_furniture_path(p)
+    _add_basis(p)
     p.add_argument(
         "--goal-scene", type=_path, help="infer the goal from this assembled scene (YAML)"
     )
@@ -275,11 +303,12 @@ def _run_plan(args) -> dict:
     from ccb.pddl import domain_pddl, plan
 
     spec = load_furniture(args.furniture, args.furniture_path or ())
+    basis = _basis(args)
     if args.domain_out is not None:  # before planning: if no plan is found, it shows why
         from ccb.io import atomic_write_text
 
         try:
-            atomic_write_text(args.domain_out, domain_pddl())
+            atomic_write_text(args.domain_out, domain_pddl(basis))
         except OSError as e:
             raise CcbError(f"cannot write {args.domain_out}: {e.strerror or e}") from None
     if args.goal_scene is None:
@@ -288,7 +317,7 @@ def _run_plan(args) -> dict:
         from ccb.diagrams.scene import goal_from_scene
 
         goal = goal_from_scene(spec, args.goal_scene)
-    found = plan(spec, goal=goal)
+    found = plan(spec, goal=goal, basis=basis)
     if found.actions:
         print(found)
     print(
@@ -311,6 +340,7 @@ def _add_assemble(sub) -> None:
     p = sub.add_parser("assemble", help="plan, select and execute assembly trials (Tables III-IV)")
     p.add_argument("furniture", help=PIECE)
     _add_furniture_path(p)
+    _add_basis(p)
     p.add_argument("--trials", type=_integer(1, MAX_TRIALS), default=1, help="trials (1)")
     p.add_argument("--seed", type=_seed(), default=0, help="trial k uses seed + k")
     p.add_argument(
@@ -354,7 +384,7 @@ def _run_assemble(args) -> dict:
         args.furniture, args.trials, args.seed, estimates_paths=args.estimates,
         method=args.method, retry=args.retry, record=args.record, results=results,
         resume=args.resume, progress=not args.quiet, on_trial=line, bump=args.bump,
-        furniture_path=args.furniture_path or (),
+        furniture_path=args.furniture_path or (), basis=_basis(args),
     )  # fmt: skip
     from ccb.stats import wilson_interval
 
@@ -436,7 +466,7 @@ def _check_files(args) -> None:
     outputs |= {"--json": getattr(args, "json", None), "--record": getattr(args, "record", None)}
     outputs["--domain-out"] = getattr(args, "domain_out", None)
     inputs = {f"--estimates {p}": p for p in getattr(args, "estimates", [])}
-    for flag in ("scenario", "goal_scene"):
+    for flag in ("scenario", "goal_scene", "basis"):
         inputs[f"--{flag.replace('_', '-')}"] = getattr(args, flag, None)
     check_outputs(outputs, CcbError, inputs)
 

@@ -35,6 +35,7 @@ from ccb.controllers import TaskStep, _array, check_task_steps
 from ccb.errors import ControllerError
 from ccb.nullspace import (
     DEFAULT_DAMPING,
+    DEFAULT_FORMULA,
     DEFAULT_THRESHOLD,
     FORMULAS,
     _levels,
@@ -53,7 +54,7 @@ class ComposerSettings:
     """How a composition turns controller steps into a joint step."""
 
     period: float = DEFAULT_PERIOD  # [s] between updates
-    formula: str = "task_priority"  # or "projection", the paper's plain form
+    formula: str = DEFAULT_FORMULA  # or "projection", the paper's plain form
     window: int = 20  # [updates] without progress before bad progress
     progress: float = 0.01  # fraction of φ_a that counts as progress
     min_step: float = 1e-7  # [rad] an applied step shorter than this is no step

@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -154,6 +155,24 @@ class Controller:
         )
         return TaskStep(J, dx, phi, normalized, met)
 
+    def goal(self, request: GoalRequest):
+        """This controller's goal for one action instance: for a frame controller the target
+        site's pose (`request.site`, with its allowed angles); for a joint controller the
+        angles [rad] of its joint(s) in `request.q_goal` (the arm at the goal, when known),
+        else their angles in `request.q_start` (hold). The one way goals are made: the
+        supervisor, the walkouts and `ccb compose` all ask each controller."""
+        if self.goal_type != "joint":
+            return request.site
+        q = request.q_start if request.q_goal is None else request.q_goal
+        joints = getattr(self, "joint", None)
+        return float(q[joints]) if joints is not None else np.array(q, dtype=float)
+
+    def start_for(self, goal: float, q_lo: float, q_hi: float) -> float:
+        """A joint controller's start angle [rad] from which the goal `goal(...)` sets at
+        the start is `goal` (within [q_lo, q_hi]): `goal` itself, but for a controller whose
+        goal is relative to its start (screw)."""
+        return goal
+
     def kernel_params(self) -> np.ndarray:
         """This controller's parameters as its compiled task reads them (read-only)."""
         if (params := self.__dict__.get("_params")) is None:
@@ -183,6 +202,33 @@ class Controller:
 
     def _check_joints(self, n: int) -> None:
         """Raise ControllerError unless this controller can drive an arm of n joints."""
+
+
+@dataclass(frozen=True)
+class GoalRequest:
+    """What one action instance asks of every controller of its composition
+    (`Controller.goal`): the target site's pose with the connection's allowed angles, the
+    arm's start and limits [rad], and the arm at the goal when it is known (a walkout's
+    sampled s'; None in execution, where only the site is known)."""
+
+    site: FrameGoal
+    q_start: np.ndarray  # [rad]
+    q_lo: np.ndarray  # [rad]
+    q_hi: np.ndarray  # [rad]
+    q_goal: np.ndarray | None = None  # [rad]
+
+    def __post_init__(self):
+        if not isinstance(self.site, FrameGoal):
+            raise ControllerError(f"a goal request's site is a FrameGoal, not {self.site!r}")
+        for name in ("q_start", "q_lo", "q_hi", "q_goal"):
+            value = getattr(self, name)
+            if value is not None:
+                object.__setattr__(self, name, _array(value, f"a goal request's {name}"))
+
+
+def goals_for(controllers: Mapping[str, Controller], request: GoalRequest) -> dict:
+    """Each controller's goal for `request` (name -> a FrameGoal, or joint angles [rad])."""
+    return {name: c.goal(request) for name, c in controllers.items()}
 
 
 @dataclass(frozen=True)
@@ -361,7 +407,8 @@ class ScrewController(Controller):
     error stays non-finite: the composer's fault); met when |e| ≤ tolerance.
 
     The goal is the absolute wrist angle q_goal = q_init + θ, fixed when the action starts
-    (:meth:`goal_from`); θ turns the other way when q_init + θ would pass a joint limit.
+    (:meth:`goal`, by :meth:`goal_from`); θ turns the other way when q_init + θ would pass a
+    joint limit. A walkout that knows the arm at the goal uses its wrist angle instead.
     """
 
     tolerance: float = 0.05  # [rad]
@@ -390,6 +437,20 @@ class ScrewController(Controller):
     def _check_joints(self, n: int) -> None:
         if self.joint >= n:
             raise ControllerError(f"screw joint {self.joint} is not one of the arm's {n} joints")
+
+    def goal(self, request: GoalRequest) -> float:
+        """The wrist angle of `request.q_goal` when known, else `goal_from` the start."""
+        if request.q_goal is not None:
+            return float(request.q_goal[self.joint])
+        j = self.joint
+        return self.goal_from(
+            float(request.q_start[j]), float(request.q_lo[j]), float(request.q_hi[j])
+        )
+
+    def start_for(self, goal: float, q_lo: float, q_hi: float) -> float:
+        """θ before `goal` [rad], or θ after when that one passes q_lo: the start from which
+        a screw by θ ends at `goal`."""
+        return goal - self.theta if goal - self.theta >= q_lo else goal + self.theta
 
     def goal_from(self, q_init: float, q_lo: float, q_hi: float) -> float:
         """q_init + θ [rad], or q_init − θ when that one stays within [q_lo, q_hi]."""

@@ -7,7 +7,7 @@ Three estimators share one interface, ``ccb.diagrams.runner.estimate``:
   state, scored ‖N(J_i)Δq_j‖ / ‖Δq_j‖;
 - ``online``: walkouts of every composition from one given current state.
 
-Where things live: the core never imports ``diagrams`` (DESIGN §1), and running a walkout
+Where things live: the core never imports ``diagrams``, and running a walkout
 needs Drake diagrams, so the entry point sits beside the runner in ``ccb.diagrams.runner``.
 This module holds what needs no simulation, so the core and its tests use it cheaply: the
 vocabulary, the input checks, the furniture defaults, how a point-wise prediction is
@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -40,6 +41,50 @@ MAX_STEPS = 100_000  # T, updates per walkout (the paper's is 300)
 MAX_WORKERS = 1024  # local processes
 MAX_SEED = 2**63 - 1
 CHECKPOINT_FORMAT = "ccb walkout checkpoint 3"  # 2: run ids; 3: the furniture by fingerprint
+DEFAULT_READY_NOISE = 0.02  # [rad] per joint, the ready starts' spread
+
+
+@dataclass(frozen=True)
+class EstimateRequest:
+    """What to estimate: P̂ of every composition of `action` by `method`.
+
+    - ``walkout``: `n` walkouts per composition from random (s, s'), at most `steps` updates
+      each (Eq. 1).
+    - ``pointwise``: `n` sampled states per composition, one update each; the table records
+      fidelity ``kinematic`` and `steps` 1, since that is what it computed.
+    - ``online``: `n` walkouts of every composition from the one state `start` =
+      (q_start, q_goal, X_WT) (default: sampled from `seed`). A walkout is deterministic
+      given its state, so the n walkouts of a composition agree and n = 1 suffices.
+
+    `starts`: the walkouts' start distribution, ``uniform`` (the paper's) or ``ready`` (the
+    supervisor's ready pose, each joint off by U[-ready_noise, ready_noise] [rad]).
+    `time_step` [s]: the dynamic walkout plant's step (None: `WalkoutConfig`'s; it must
+    divide the controller period; the table records it). `furniture` names a piece on
+    `furniture_path` (`ccb.models.furniture.furniture_dirs`; None: `DEFAULT_FURNITURE`).
+    `validate` checks every field before anything is built.
+    """
+
+    action: str
+    method: str = "walkout"
+    fidelity: str = "dynamic"
+    n: int = 500  # walkouts (or sampled states) per composition
+    seed: int = 0
+    steps: int = 300  # T: controller updates per walkout, at most
+    starts: str = "uniform"
+    ready_noise: float = DEFAULT_READY_NOISE  # [rad]
+    time_step: float | None = None  # [s]
+    furniture: str | None = None
+    furniture_path: tuple[str, ...] = ()
+    start: Any = None  # online only: (q_start [rad], q_goal [rad], X_WT)
+
+    def validate(self, basis: CausalControlBasis, workers: int | None = None):
+        """The action space of the request, or EstimatesError naming its first bad field."""
+        if self.start is not None and self.method != "online":
+            raise EstimatesError("a start state is only for the online method.")
+        return check_request(
+            basis, self.action, method=self.method, n=self.n, steps=self.steps, seed=self.seed,
+            workers=workers, time_step=self.time_step, ready_noise=self.ready_noise,
+        )  # fmt: skip
 
 
 def _integer(value: Any) -> int | None:

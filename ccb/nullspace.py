@@ -6,7 +6,7 @@ Tasks are given highest priority first, as :class:`ccb.composition.Composition` 
 
 Formulas (``formula=``):
 
-- ``"projection"`` (default; the paper's form, "j subject to i")::
+- ``"projection"`` (the paper's form, "j subject to i")::
 
       Δq = Δq_1 + N_1 Δq_2 + N_12 Δq_3 + ...,      Δq_k = J_k⁺ dx_k
 
@@ -16,7 +16,7 @@ Formulas (``formula=``):
   the higher tasks already did, which is what the paper composes. A lower task therefore
   progresses only by the share of its command that survives the projection (what the
   point-wise estimate measures) and converges more slowly than under ``task_priority``.
-- ``"task_priority"`` (Siciliano-Slotine 1991, Baerlocher-Boulic 2004)::
+- ``"task_priority"`` (the default; Siciliano-Slotine 1991, Baerlocher-Boulic 2004)::
 
       Δq_k = Δq_(k-1) + (J_k N_1..k-1)⁺ (dx_k - J_k Δq_(k-1))
 
@@ -34,7 +34,7 @@ singularities too, and ``J N ≈ 0`` to rounding. Augmented projectors are built
 
 Numerics, chosen for the hot loop (one call per controller update, m <= 6, n ~ 7): this
 module checks the input and stacks the tasks; the composition and SNS run as one compiled
-call, :func:`ccb.nullspace_kernel.compose` (numba; ~180 µs of numpy calls became ~10).
+call, :func:`ccb.nullspace_kernel.compose` (numba, in place of hundreds of numpy calls).
 Its row-space bases come from a Householder QR with column pivoting (geqp3's method,
 backward stable and rank revealing); commands come from a Jacobi eigen-decomposition of the
 small Gram matrix JJᵀ (σ² = its eigenvalues), whose squared conditioning is harmless for a
@@ -98,6 +98,7 @@ DEFAULT_THRESHOLD = 0.1
 DEFAULT_MARGIN = 1e-3
 """Distance kept from each position limit. # [rad] (or [m] for prismatic joints)"""
 FORMULAS = ("projection", "task_priority")
+DEFAULT_FORMULA = "task_priority"  # what every composition in ccb runs (ComposerSettings)
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -194,15 +195,15 @@ def compose(
     tasks: Sequence[tuple[np.ndarray, np.ndarray]],
     bounds: tuple[np.ndarray, np.ndarray] | None = None,
     *,
-    formula: str = "projection",
+    formula: str = DEFAULT_FORMULA,
     damping: float = DEFAULT_DAMPING,
     threshold: float = DEFAULT_THRESHOLD,
 ) -> ComposedStep:
     """Compose tasks ``(J_k, dx_k)``, highest priority first, into one joint step.
 
     ``J_k`` is m_k x n (a vector is one row, e.g. a joint selector) and ``dx_k`` the m_k
-    task-space step its controller wants. ``formula`` is ``"projection"`` (the default, the
-    paper's) or ``"task_priority"``; see the module docstring. With ``bounds = (lo, hi)``
+    task-space step its controller wants. ``formula`` is ``"task_priority"`` (the default)
+    or ``"projection"`` (the paper's); see the module docstring. With ``bounds = (lo, hi)``
     (from :func:`step_bounds`) the step is shaped by SNS and always lies within them;
     without, it is the plain composition. ``damping`` and ``threshold`` are λ_max and ε of
     :func:`damped_pinv`. Raises :class:`ControllerError` on malformed or non-finite input.

@@ -1,12 +1,11 @@
 """The compiled composition of :mod:`ccb.nullspace`: the recursion and SNS in one numba call.
 
 Why it exists: ``Composer.step`` runs once per controller update of every simulated arm, and
-at its sizes (n ~ 7 joints, tasks of m <= 6 rows) the numpy composition spent its time in
-hundreds of tiny numpy and LAPACK calls (~180 µs an update); the same arithmetic as
-compiled loops takes ~3 µs unsaturated, ~10 µs on average with SNS (``cache=True`` keeps the
-machine code in ``__pycache__``; a cold cache compiles for ~20 s, a warm one loads in
-~0.3 s). :mod:`ccb.nullspace` checks the input
-and documents the method; this module only computes.
+at its sizes (n ~ 7 joints, tasks of m <= 6 rows) the numpy composition spends its time in
+hundreds of tiny numpy and LAPACK calls; the same arithmetic as compiled loops is over an
+order of magnitude faster (``ccb bench`` measures both; ``cache=True`` keeps the machine
+code in ``__pycache__``, so only a cold cache compiles). :mod:`ccb.nullspace` checks the
+input and documents the method; this module only computes.
 
 Its small linear algebra, written out because LAPACK's call overhead dominates at these
 sizes: a Householder QR with column pivoting (geqp3's method, with the column norms

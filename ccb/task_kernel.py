@@ -1,12 +1,12 @@
 """The compiled tasks of the built-in controllers, and one composition update as one call.
 
-Why it exists: a walkout update of Python controllers and LeafSystem ports cost ~200 µs
-(the controllers' numpy, the frame state and the composition's glue), against ~6 µs of
-kinematics in Drake. Here each built-in controller's `step` (``ccb.controllers``) is one
-compiled function, and `update` runs a whole composition (frame state, every controller's
-task, the composition) in one call, so a walkout update is one crossing from Python. The
-controllers' classes document the maths; this module only computes, with the same
-operations whether called per controller or per update.
+Why it exists: in a walkout update of Python controllers and LeafSystem ports, the
+controllers' numpy, the frame state and the composition's glue cost many times the
+kinematics in Drake (``ccb bench`` measures the update). Here each built-in controller's
+`step` (``ccb.controllers``) is one compiled function, and `update` runs a whole composition
+(frame state, every controller's task, the composition) in one call, so a walkout update is
+one crossing from Python. The controllers' classes document the maths; this module only
+computes, with the same operations whether called per controller or per update.
 
 Encodings (float64 arrays, units as the controllers'):
 

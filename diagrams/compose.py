@@ -30,8 +30,9 @@ from ccb.composition import Composition
 from ccb.controllers import (
     Controller,
     FrameGoal,
-    ScrewController,
+    GoalRequest,
     controllers_from_basis,
+    goals_for,
 )
 from ccb.diagrams.scenario import Scenario
 from ccb.diagrams.station import (
@@ -189,33 +190,6 @@ def sample_start(diagram, context, rng, part: str, side="right", tries: int = 50
     raise ModelError(f"no collision-free start with {part!r} in hand in {tries} samples")
 
 
-def goals_for(
-    diagram: ComposeDiagram, X_WGoal: RigidTransform, q_start, q_goal_wrist=None, angles=None
-):
-    """Each controller's goal: a FrameGoal at X_WGoal with the site's allowed `angles` [deg]
-    about z (None: exact; (): any) for frame controllers; for screw q_init + θ [rad]."""
-    diagram = _compose_diagram(diagram, "goals_for")
-    X_WGoal = _rigid(X_WGoal, "the goal pose X_WGoal")
-    if q_goal_wrist is not None and not is_finite(q_goal_wrist):
-        raise ControllerError(f"the wrist goal must be a finite angle [rad], not {q_goal_wrist!r}")
-    goals = {}
-    for name, system in diagram.controllers.items():
-        c = system.controller
-        if c.goal_type == "joint":
-            kin = diagram.kinematics
-            j = c.joint
-            if q_goal_wrist is not None:
-                goals[name] = float(q_goal_wrist)
-            elif isinstance(c, ScrewController):
-                q_start = kin.joints(q_start, "q_start")
-                goals[name] = c.goal_from(float(q_start[j]), kin.q_lo[j], kin.q_hi[j])
-            else:
-                raise ControllerError(f"controller {name!r} needs a joint goal")
-        else:
-            goals[name] = FrameGoal(X_WGoal.GetAsMatrix4(), angles)
-    return goals
-
-
 def set_goals(diagram: ComposeDiagram, context, goals: Mapping, X_GF: RigidTransform) -> None:
     """Fix the diagram's goal and grasp inputs in `context`: each goal a FrameGoal, or a
     joint angle [rad] for a joint controller (screw)."""
@@ -339,7 +313,10 @@ def run_compose(
     X_GF = site_in_gripper(station, task.part, task.part_site)
     X_WGoal = station.frame(task.target, task.target_site).CalcPoseInWorld(plant_context)
     diagram.kinematics.check_reachable(X_WGoal.translation(), X_GF)
-    set_goals(diagram, context, goals_for(diagram, X_WGoal, q0, angles=task.angles), X_GF)
+    kin = diagram.kinematics
+    request = GoalRequest(FrameGoal(X_WGoal.GetAsMatrix4(), task.angles), q0, kin.q_lo, kin.q_hi)
+    controllers = {name: system.controller for name, system in diagram.controllers.items()}
+    set_goals(diagram, context, goals_for(controllers, request), X_GF)
     simulator = Simulator(diagram, context)
     visualizer = find_visualizer(diagram)
     if visualizer is not None:

@@ -46,6 +46,7 @@ from collections.abc import Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, replace
+from dataclasses import fields as dataclass_fields
 from pathlib import Path
 
 import numpy as np
@@ -60,7 +61,7 @@ from ccb.estimates import EstimateTable, WalkoutResult, walkout_seed
 from ccb.estimators import (
     MAX_WALKOUTS,
     MAX_WORKERS,
-    check_request,
+    EstimateRequest,
     checkpoint_header,
     default_furniture,
     non_negative_int,
@@ -508,63 +509,49 @@ def _distributed():
 # ---- the estimators -----------------------------------------------------------------------
 
 
-def estimate(
-    basis: CausalControlBasis | None,
-    action: str,
+RUN_OPTIONS = ("workers", "client", "scheduler", "checkpoint", "resume", "progress")
+
+
+def estimate(basis: CausalControlBasis | None, action: str, **options) -> EstimateTable:
+    """`run_estimate` of ``EstimateRequest(action, ...)``: `options` are the request's fields
+    (`ccb.estimators.EstimateRequest`) and `run_estimate`'s run options, by name."""
+    fields = {f.name for f in dataclass_fields(EstimateRequest)}
+    unknown = sorted(set(options) - fields - set(RUN_OPTIONS))
+    if unknown:
+        raise EstimatesError(f"unknown estimate option(s): {', '.join(unknown)}.")
+    request = EstimateRequest(action, **{k: v for k, v in options.items() if k in fields})
+    run = {k: v for k, v in options.items() if k in RUN_OPTIONS}
+    return run_estimate(request, basis, **run)
+
+
+def run_estimate(
+    request: EstimateRequest,
+    basis: CausalControlBasis | None = None,
     *,
-    method: str = "walkout",
-    fidelity: str = "dynamic",
-    n: int = 500,
-    seed: int = 0,
-    steps: int = 300,
     workers: int | None = None,
     client=None,
     scheduler: str | None = None,
     checkpoint: Path | None = None,
     resume: bool = False,
     progress: bool = True,
-    furniture: str | None = None,
-    furniture_path: Iterable[str | os.PathLike] = (),
-    start: Start | None = None,
-    starts: str = "uniform",
-    ready_noise: float = WalkoutConfig.ready_noise,
-    time_step: float | None = None,
 ) -> EstimateTable:
-    """P̂ of every composition of ``action`` by ``method`` (see ``ccb.estimators``).
-
-    - ``walkout``: ``n`` walkouts per composition from random (s, s'), at most ``steps``
-      updates each (Eq. 1).
-    - ``pointwise``: ``n`` sampled states per composition, one update each; the table
-      records fidelity ``kinematic`` and ``steps`` 1, since that is what it computed.
-    - ``online``: ``n`` walkouts of every composition from the one state ``start`` =
-      (q_start, q_goal, X_WT) (default: sampled from ``seed``). A walkout is deterministic
-      given its state, so the n walkouts of a composition agree and n = 1 suffices.
-
-    ``starts``: the walkouts' start distribution, ``uniform`` (the paper's) or ``ready``
-    (the supervisor's ready pose, each joint off by U[-ready_noise, ready_noise] [rad];
-    see `WalkoutWorker.sample`). ``time_step`` [s]: the dynamic walkout plant's step (None:
-    `WalkoutConfig`'s; it must divide the controller period; the table records it).
-    ``basis`` None is the default basis. ``furniture`` names a piece on ``furniture_path``
-    (see `ccb.models.furniture.furniture_dirs`); defaults: insert → swivel_chair, screw →
-    table. The workers receive the piece's spec, not its name. Executors and checkpoints are
-    those of `run_walkouts`.
-    """
+    """The estimate table `request` asks for (see `EstimateRequest`), from the walkouts of
+    `run_walkouts` with its executors and checkpoints. ``basis`` None is the default basis.
+    The workers receive the piece's spec, not its name."""
+    if not isinstance(request, EstimateRequest):
+        raise EstimatesError(f"run_estimate takes an EstimateRequest, not {request!r}.")
     basis = basis or default_basis()
-    space = check_request(
-        basis, action, method=method, n=n, steps=steps, seed=seed, workers=workers,
-        time_step=time_step, ready_noise=ready_noise,
-    )  # fmt: skip
-    n, seed, steps, ready_noise = int(n), int(seed), int(steps), float(ready_noise)  # numpy's
-    time_step = None if time_step is None else float(time_step)
-    spec = load_furniture(default_furniture(action, furniture), furniture_path)
+    space = request.validate(basis, workers)
+    r = request
+    n, seed, steps, ready_noise = int(r.n), int(r.seed), int(r.steps), float(r.ready_noise)
+    time_step = WalkoutConfig.time_step if r.time_step is None else float(r.time_step)
+    spec = load_furniture(default_furniture(r.action, r.furniture), r.furniture_path)
     config = WalkoutConfig(
-        furniture=spec, action=action, fidelity=fidelity,
-        steps=steps, starts=starts, ready_noise=ready_noise,
-        time_step=WalkoutConfig.time_step if time_step is None else time_step,
+        furniture=spec, action=r.action, fidelity=r.fidelity, steps=steps, starts=r.starts,
+        ready_noise=ready_noise, time_step=time_step,
     ).validate()  # fmt: skip
-    connect_task(spec, action, config.part or None)  # fail early
-    if start is not None and method != "online":
-        raise EstimatesError("a start state is only for the online method.")
+    connect_task(spec, r.action, config.part or None)  # fail early
+    method, start = r.method, r.start
     if method == "pointwise":
         config = replace(config, fidelity="kinematic", steps=1)
     basis_yaml = None if basis.hash == default_basis().hash else basis.to_yaml()
@@ -575,8 +562,9 @@ def estimate(
         workers=workers, client=client, scheduler=scheduler, checkpoint=checkpoint,
         resume=resume, progress=progress, basis=basis, start=start,
     )  # fmt: skip
+    starts = r.starts
     return EstimateTable.from_results(
-        basis, action, results, method=method, fidelity=config.fidelity, steps=config.steps,
+        basis, r.action, results, method=method, fidelity=config.fidelity, steps=config.steps,
         seed=seed, starts=starts if starts == "uniform" else f"{starts} ±{ready_noise:g} rad",
         time_step=config.time_step if config.fidelity == "dynamic" else None,
     )  # fmt: skip

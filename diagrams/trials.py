@@ -23,7 +23,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from ccb.basis import default_basis
+from ccb.basis import CausalControlBasis, default_basis
 from ccb.errors import ExecutionError, ScenarioError
 from ccb.io import RunLog, check_outputs
 from ccb.pddl import plan as pddl_plan
@@ -50,11 +50,13 @@ def run_trials(
     max_sim_s: float = 400.0,
     bump: float = 0.0,
     furniture_path: Iterable[str | os.PathLike] = (),
+    basis: CausalControlBasis | None = None,
 ) -> dict:
     """Run `trials` assemblies of `furniture`, trial k with scenario seed `seed + k`.
 
     Returns {"furniture", "trials": [run_trial rows, by seed], "summary": summarize(...)}.
-    `furniture` names a piece on `furniture_path` (`ccb.models.furniture.furniture_dirs`).
+    `furniture` names a piece on `furniture_path` (`ccb.models.furniture.furniture_dirs`);
+    `basis` plans, selects and executes (None: the shipped one).
     `estimates_paths`: estimate tables (else the shipped ones), checked against the basis.
     `method`: "estimates" selects each connect action's composition by a lookup in them;
     "online" by walkouts of every composition from the current state, at each connect
@@ -86,7 +88,9 @@ def run_trials(
         raise ExecutionError(f"the bump must be a non-negative angle in rad, not {bump!r}")
     furniture_path = [str(d) for d in furniture_path]  # a Scenario's field, typed for YAML
     spec = load_furniture(furniture, furniture_path)  # ModelError naming it if unknown
-    basis = default_basis()
+    if basis is not None and not isinstance(basis, CausalControlBasis):
+        raise ExecutionError(f"the basis must be a CausalControlBasis or None, not {basis!r}")
+    basis = basis or default_basis()
     check_actions(spec, basis.connect_actions)
     plan = pddl_plan(spec, basis=basis)
     actions = sorted({c.action for c in spec.connections})

@@ -17,10 +17,9 @@ walkout runs, contact is simulated between the objects (held part and target) an
 the robot and the target, but not within the robot nor between the robot and the part it
 holds. Reactive potential-field controllers have no self-collision avoidance, and the
 connect actions these estimates serve run near their target, where self-contact does not
-arise; with it, uniform random walkouts mostly measure Baxter's self-collision cylinders.
-Measured (insert, pos ◁ rot, 40 dynamic walkouts): p̂ 0.35 with self-contact, 0.75
-without, against 0.72 kinematic. The paper attributes its failures to joint limits and
-collisions between objects.
+arise; with it, uniform random walkouts mostly measure Baxter's self-collision cylinders
+(the README's walkout notes give the figures). The paper attributes its failures to joint
+limits and collisions between objects.
 
 Fidelity:
 
@@ -33,22 +32,17 @@ Fidelity:
   links that the frozen joints weld to the base into the base (25 bodies instead of 60; the
   same mass matrix, and every geometry that can meet another at the same pose), drops their
   collision geometry, which nothing in a run can touch, and all visual geometry, and does
-  not sample its output ports (only the state is read): a step costs 107 µs against the
-  full plant's 146 µs (measured at dt = 0.05 s). The sampler keeps the full plant.
+  not sample its output ports (only the state is read), all of which make a step cheaper
+  (`ccb bench` measures it). The sampler keeps the full plant.
 
   Time step: dt = 0.05 s, one plant step per 50 ms controller update (the period must be a
   multiple of dt). The composition looks one plant step ahead and its command acts at the
   update instant (`NullspaceComposition`'s timing note), so the arm is pulled to each
   command's end point within the step; SAP's PD and contact are implicit, hence stable at
-  this step. Against a dt = 0.002 s reference from the same starts (`ccb bench`'s
-  `walkout_fidelity`; `tests/test_fidelity.py` checks a bound): from ready starts the same
-  outcomes and the arm's path within a few mrad; from uniform starts insert agrees, but
-  about a fifth of screw walkouts differ, most of them stalled in contact near the goal at
-  0.002 s and met at 0.05 s, so uniform screw estimates are optimistic by about 0.1 (the
-  README's note under Tables I and II). In contact a longer step is optimistic: from ready
-  starts bumped by U[-0.2, 0.2] rad, insert p̂ is 0.890 at 0.002 s and 1.000 at 0.05 s,
-  against 0.90 met in execution (which runs at 0.002 s). Estimates that must predict
-  execution (the shipped ready tables) are made at the station's step.
+  this step. In contact a longer step is optimistic, so estimates that must predict
+  execution (the shipped ready tables) are made at the station's step; `ccb bench`'s
+  `walkout_fidelity` compares the two steps from the same starts, `tests/test_fidelity.py`
+  bounds the difference, and the README's note under Tables I and II gives the figures.
 - ``kinematic``: the same controllers and composer, the command integrated on the arm's
   kinematics with perfect tracking and no dynamics or contact.
 
@@ -90,13 +84,15 @@ from ccb.composition import Composition
 from ccb.controllers import (
     Controller,
     FrameGoal,
+    GoalRequest,
     TaskStepError,
     _array,
     controllers_from_basis,
+    goals_for,
 )
 from ccb.errors import CcbError, ControllerError, ModelError
 from ccb.estimates import WalkoutResult, walkout_seed
-from ccb.estimators import non_negative_int
+from ccb.estimators import DEFAULT_READY_NOISE, non_negative_int
 from ccb.models.baxter import (
     FINGER_OPEN,
     NEUTRAL_ARM_Q,
@@ -171,7 +167,7 @@ class WalkoutConfig:
     sample_tries: int = 1000  # rejection-sampling budget for one collision-free configuration
     starts: str = "uniform"  # the start distribution: "uniform" (the paper's) or "ready"
     ready_distance: tuple[float, float] = (0.05, 0.07)  # [m] site above its goal, along z
-    ready_noise: float = 0.02  # [rad] ready starts: each joint off by U[-noise, noise]
+    ready_noise: float = DEFAULT_READY_NOISE  # [rad] ready starts: each joint off by U[-n, n]
 
     def __post_init__(self) -> None:
         """Store numpy numbers as Python's and a sequence `ready_distance` as a tuple, so the
@@ -645,17 +641,17 @@ class WalkoutWorker:
         q = kin.solve_ik(X_goal.multiply(up).multiply(self.X_GF.inverse()), q_goal)
         if q is None:
             return None
-        for controller in self.controllers.values():  # a goal set from the start, as screw's
-            if hasattr(controller, "goal_from"):
-                j = controller.joint
-                q[j] = self._joint_start(controller, q_goal[j], kin.q_lo[j], kin.q_hi[j])
+        for j, controller in self._joint_controllers():  # a goal set from the start (screw)
+            q[j] = controller.start_for(q_goal[j], kin.q_lo[j], kin.q_hi[j])
         return np.clip(q + rng.uniform(-c.ready_noise, c.ready_noise, len(q)), kin.q_lo, kin.q_hi)
 
-    @staticmethod
-    def _joint_start(controller, goal: float, lo: float, hi: float) -> float:
-        """A start angle [rad] θ before `goal` within [lo, hi]: a screw turns by θ in
-        execution (`goal_from`), so it does here."""
-        return goal - controller.theta if goal - controller.theta >= lo else goal + controller.theta
+    def _joint_controllers(self):
+        """(joint index, controller) of the controllers that drive one arm joint (screw)."""
+        return [
+            (c.joint, c)
+            for c in self.controllers.values()
+            if c.goal_type == "joint" and isinstance(getattr(c, "joint", None), int)
+        ]
 
     def start_at(self, q: np.ndarray, X_WS: RigidTransform):
         """(q_start, q_goal, X_WT) for an online walkout from an execution's arm angles q
@@ -669,10 +665,10 @@ class WalkoutWorker:
         q_goal = kin.solve_ik(X_goal.multiply(self.X_GF.inverse()), q)
         if q_goal is None:
             raise ControllerError("no IK solution puts the held part's site on its target")
-        for controller in self.controllers.values():
-            if hasattr(controller, "goal_from"):
-                j = controller.joint
-                q_goal[j] = controller.goal_from(float(q[j]), kin.q_lo[j], kin.q_hi[j])
+        site = FrameGoal(X_goal.GetAsMatrix4(), self.task.angles)
+        request = GoalRequest(site, q, kin.q_lo, kin.q_hi)  # execution's: no q' known
+        for j, controller in self._joint_controllers():
+            q_goal[j] = controller.goal(request)
         return q, q_goal, X_WS.multiply(self._X_ST)
 
     def prepare(self, composition) -> None:
@@ -680,14 +676,12 @@ class WalkoutWorker:
         self._simulation(Composition.parse(composition))
 
     def goals(self, q_start: np.ndarray, q_goal: np.ndarray) -> dict:
-        """Each controller's goal: the site pose at q' with the connection's symmetry about
-        its axis (a FrameGoal), or the joint angle of q'."""
-        q_goal = self.kinematics.joints(q_goal, "q_goal")
+        """Each controller's goal (`Controller.goal`) for the site pose at q' with the
+        connection's symmetry about its axis, q' known."""
+        kin = self.kinematics
+        q_goal = kin.joints(q_goal, "q_goal")
         X = FrameGoal(self.site_pose(q_goal).GetAsMatrix4(), self.task.angles)
-        goals = {}
-        for name, c in self.controllers.items():
-            goals[name] = float(q_goal[c.joint]) if c.goal_type == "joint" else X
-        return goals
+        return goals_for(self.controllers, GoalRequest(X, q_start, kin.q_lo, kin.q_hi, q_goal))
 
     # --- runs -------------------------------------------------------------------------
 

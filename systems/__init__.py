@@ -1,1 +1,1 @@
-"""Drake LeafSystems: controllers, nullspace composition, supervisor, connection monitor."""
+"""Drake LeafSystems: controllers, nullspace composition, the supervisor, kinematics."""

@@ -52,7 +52,7 @@ from pydrake.systems.framework import (
 
 from ccb.checks import is_finite
 from ccb.composer import CompiledUpdate, Composer, ComposerSettings, Progress
-from ccb.composition import Composition
+from ccb.composition import MAX_CONTROLLERS, Composition
 from ccb.controllers import Controller, FrameGoal, TaskStep
 from ccb.errors import ControllerError
 from ccb.systems.kinematics import ArmKinematics
@@ -61,7 +61,8 @@ _CONTEXT = Context_[float]
 
 
 class NullspaceComposition(LeafSystem):
-    """Prioritised composition of 1 to 4 controllers, driving one arm's desired state."""
+    """Prioritised composition of 1 to MAX_CONTROLLERS controllers, driving one arm's
+    desired state."""
 
     def __init__(
         self,
@@ -83,8 +84,8 @@ class NullspaceComposition(LeafSystem):
         if settings is not None and not isinstance(settings, ComposerSettings):
             raise ControllerError(f"settings must be ComposerSettings, not {settings!r}")
         settings = settings or ComposerSettings()
-        if not 1 <= len(composition) <= 4:
-            raise ControllerError("a composition holds 1 to 4 controllers")
+        if not 1 <= len(composition) <= MAX_CONTROLLERS:
+            raise ControllerError(f"a composition holds 1 to {MAX_CONTROLLERS} controllers")
         if isinstance(end_after, bool) or not isinstance(end_after, int) or end_after < 0:
             raise ControllerError(f"end_after must be an integer >= 0, not {end_after!r}")
         period = settings.period

@@ -26,7 +26,7 @@ CHAIR_PLAN = [
     "(pick-up seat)",
     "(insert seat column)",
 ]
-TABLE_SEED = 0  # seeds 0, 1 and 3 assemble; 2 and 4 lose a leg knocked over in transport
+TABLE_SEED = 0  # any seed: results/table_50.json assembles seeds 0 to 49
 
 
 @pytest.fixture(scope="module")

@@ -39,7 +39,13 @@ class PythonController(Controller):
     def step(self, frame, goal):
         return self.inner.step(frame, goal)
 
-    def __getattr__(self, name):  # goal_from, joint, theta: the inner controller's
+    def goal(self, request):
+        return self.inner.goal(request)
+
+    def start_for(self, goal, q_lo, q_hi):
+        return self.inner.start_for(goal, q_lo, q_hi)
+
+    def __getattr__(self, name):  # joint, theta: the inner controller's
         return getattr(self.inner, name)
 
 

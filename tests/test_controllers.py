@@ -11,10 +11,13 @@ from ccb.basis import default_basis
 from ccb.composer import ComposerSettings
 from ccb.composition import Composition
 from ccb.controllers import (
+    FrameGoal,
+    GoalRequest,
     PoseController,
     PositionController,
     RotationController,
     ScrewController,
+    goals_for,
     make_controller,
     rotation_error,
 )
@@ -118,7 +121,10 @@ def test_no_joint_passes_its_limit_on_any_logged_sample(insert_diagram):
         q_start = C.sample_start(d, context, rng, "column")
         fs = d.kinematics.frame_state(q_goal, X_GF_col)
         X_WGoal = RigidTransform(RotationMatrix(fs.R_WF), fs.p_WF)
-        C.set_goals(d, context, C.goals_for(d, X_WGoal, q_start), X_GF_col)
+        kin = d.kinematics
+        request = GoalRequest(FrameGoal(X_WGoal.GetAsMatrix4()), q_start, kin.q_lo, kin.q_hi)
+        controllers = {name: system.controller for name, system in d.controllers.items()}
+        C.set_goals(d, context, goals_for(controllers, request), X_GF_col)
         simulator = Simulator(d, context)
         simulator.Initialize()
         result = C.run_until_done(d, simulator, 200, record_q=True)

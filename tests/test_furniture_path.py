@@ -3,10 +3,10 @@ CCB_FURNITURE_PATH, and workers that build a piece from its spec alone."""
 
 import json
 import os
-import xml.etree.ElementTree as ET
 
 import pytest
 from clitools import ccb, refused
+from pieces import one_legged
 from pydrake.multibody.plant import MultibodyPlant
 
 from ccb.errors import ModelError
@@ -18,28 +18,6 @@ from ccb.models.furniture import (
     load_furniture,
     make_parser,
 )
-
-
-def one_legged(directory, name="bench"):
-    """A table of one leg, `name`.sdf and `name`.yaml in `directory`, from the shipped
-    table's files with the other legs taken out."""
-    directory.mkdir(parents=True, exist_ok=True)
-    ET.register_namespace("drake", "http://drake.mit.edu")
-    root = ET.fromstring((SHIPPED_DIR / "table.sdf").read_text())
-    top = root.find("model")
-    top.set("name", name)
-    for model in list(top.findall("model")):
-        if model.get("name") in ("leg1", "leg2", "leg3"):
-            top.remove(model)
-    (directory / f"{name}.sdf").write_text(ET.tostring(root, encoding="unicode"))
-    text = (SHIPPED_DIR / "table.yaml").read_text().replace("name: table", f"name: {name}")
-    keep = [
-        line
-        for line in text.splitlines()
-        if not any(f"leg{i}" in line for i in (1, 2, 3)) and "interchangeable" not in line
-    ]
-    (directory / f"{name}.yaml").write_text("\n".join(keep) + "\n")
-    return directory
 
 
 def test_a_piece_outside_the_package_loads_with_its_own_name(tmp_path):

@@ -107,10 +107,10 @@ def test_projection_does_not_compensate_but_task_priority_does():
     """The paper's form projects each controller's own command; it does not correct it."""
     J1, J2 = np.array([[1.0, 1.0, 0.0]]), np.array([[1.0, 0.0, 1.0]])
     tasks = [(J1, np.array([1.0])), (J2, np.array([0.0]))]
-    paper = compose(tasks).dq  # default: the paper's projection
+    paper = compose(tasks, formula="projection").dq
     assert np.allclose(J1 @ paper, 1.0)
     assert not np.allclose(J2 @ paper, 0.0)  # J2 is moved by task 1 and not corrected
-    exact = compose(tasks, formula="task_priority").dq
+    exact = compose(tasks).dq  # the default, as every composition in ccb runs
     assert np.allclose([J1 @ exact, J2 @ exact], [[1.0], [0.0]])
 
 
