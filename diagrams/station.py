@@ -90,8 +90,37 @@ class Weld:
     id: object  # MultibodyConstraintId
 
 
+@dataclass(frozen=True)
+class GraspWeld:
+    """The weld of the `side` gripper holding `part`."""
+
+    side: str
+    part: str
+
+    @property
+    def name(self) -> str:
+        """The weld name, grasp/<side>/<part>."""
+        return f"grasp/{self.side}/{self.part}"
+
+
+@dataclass(frozen=True)
+class ConnectionWeld:
+    """The weld of `part` connected to `target` at their mating sites."""
+
+    part: str
+    target: str
+
+    @property
+    def name(self) -> str:
+        """The weld name, connect/<part>/<target>."""
+        return f"connect/{self.part}/{self.target}"
+
+
 class Welds:
-    """Named grasp and connection welds of a station, switched in a context."""
+    """Named grasp and connection welds of a station, switched in a context.
+
+    Weld names are built by `grasp_name` and `connection_name` and read back by `parse`;
+    nothing else spells or splits them."""
 
     def __init__(self, plant, welds: dict[str, Weld]):
         self._plant = plant
@@ -100,12 +129,32 @@ class Welds:
     @staticmethod
     def grasp_name(side: str, part: str) -> str:
         """The weld name for the `side` gripper grasping `part`: "grasp/<side>/<part>"."""
-        return f"grasp/{side}/{part}"
+        return GraspWeld(side, part).name
 
     @staticmethod
     def connection_name(part: str, target: str) -> str:
         """The weld name for `part` connected to `target`: "connect/<part>/<target>"."""
-        return f"connect/{part}/{target}"
+        return ConnectionWeld(part, target).name
+
+    @staticmethod
+    def parse(name: str) -> GraspWeld | ConnectionWeld:
+        """The weld a name from `grasp_name` or `connection_name` denotes; a ModelError for
+        anything else."""
+        fields = name.split("/") if isinstance(name, str) else []
+        if len(fields) == 3 and all(fields):
+            kind, first, second = fields
+            if kind == "grasp":
+                return GraspWeld(first, second)
+            if kind == "connect":
+                return ConnectionWeld(first, second)
+        raise ModelError(
+            f"{name!r} is not a weld name (grasp/<side>/<part> or connect/<part>/<target>)"
+        )
+
+    def grasped(self, context) -> tuple[GraspWeld, ...]:
+        """The active grasp welds in `context`, in declaration order."""
+        welds = map(self.parse, self.active(context))
+        return tuple(w for w in welds if isinstance(w, GraspWeld))
 
     @property
     def names(self) -> tuple[str, ...]:

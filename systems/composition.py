@@ -27,7 +27,8 @@ No NaN or infinity reaches the plant: a non-finite task or step gives the zero s
 composer counts it in `faults`, and the run ends on bad progress), and a non-finite measured
 joint angle at a restart is replaced by the last commanded one (or mid-range), also a fault.
 
-Outputs: `desired_state` [q (n), v (n)] and `status` [φ_a, met, bad_progress, updates, φ̃_1..φ̃_k].
+Outputs: `desired_state` [q (n), v (n)] and `status` [φ_a, met, bad_progress, updates, φ̃_1..φ̃_k]
+(`STATUS_FIELDS`, then the k potentials in priority order; `composition_status` names its head).
 
 `CompiledComposition` is the same system with the controllers inside: for controllers with a
 compiled task (every built-in kind) it takes their goals and the grasp instead of k task
@@ -40,6 +41,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import (
@@ -58,6 +60,18 @@ from ccb.errors import ControllerError
 from ccb.systems.kinematics import ArmKinematics
 
 _CONTEXT = Context_[float]
+
+STATUS_FIELDS = ("phi", "met", "bad_progress", "updates")
+"""The head of a composition's `status` output: φ_a, met (1.0 or 0.0), bad progress (1.0 or
+0.0) and the updates so far; φ̃ of each controller follows, highest priority first."""
+
+CompositionStatus = namedview("CompositionStatus", STATUS_FIELDS)
+
+
+def composition_status(status) -> CompositionStatus:
+    """A named view (aliasing, not a copy) of the head of a `status` vector; the k
+    potentials that follow are `status[len(STATUS_FIELDS):]`."""
+    return CompositionStatus(np.asarray(status)[: len(STATUS_FIELDS)])
 
 
 class NullspaceComposition(LeafSystem):
@@ -124,7 +138,10 @@ class NullspaceComposition(LeafSystem):
         )
         self.DeclareVectorOutputPort("desired_state", 2 * n, self._calc_desired_state)
         self.DeclareVectorOutputPort(
-            "status", 4 + k, self._calc_status, prerequisites_of_calc={self.xd_ticket()}
+            "status",
+            len(STATUS_FIELDS) + k,
+            self._calc_status,
+            prerequisites_of_calc={self.xd_ticket()},
         )
 
     def _declare_task_inputs(self, composition: Composition, kinematics: ArmKinematics) -> None:
@@ -230,9 +247,11 @@ class NullspaceComposition(LeafSystem):
 
     def _calc_status(self, context, output: BasicVector) -> None:
         x = context.get_discrete_state_vector().value()
-        output.SetFromVector(
-            np.concatenate([[x[self._PHI], x[self._MET], x[self._BAD], x[self._U]], x[-self._k :]])
-        )
+        out = output.get_mutable_value()
+        head = composition_status(out)
+        head.phi, head.met, head.bad_progress = x[self._PHI], x[self._MET], x[self._BAD]
+        head.updates = x[self._U]
+        out[len(STATUS_FIELDS) :] = x[-self._k :]
 
     def status(self, context) -> dict:
         """The composition's standing in a (sub)context: φ_a, met, bad_progress, updates."""
