@@ -3,7 +3,8 @@
 `build_assembly_diagram` wires the station, one `pose` composition for the moves, one
 NullspaceComposition per composition the plan may use (its controllers' goals and grasp come
 from the supervisor), a PortSwitch (the `manipulation` package's idiom) that lets the
-supervisor pick which composition drives the right arm, and the supervisor itself.
+supervisor pick which composition drives its arm (`SupervisorSettings.arm`; the other holds
+still), and the supervisor itself.
 
 `run_trial` plans, selects (a lookup in the estimates), executes until the supervisor is
 done, and applies the welds the supervisor requests between controller periods (welds are
@@ -27,10 +28,11 @@ from ccb.composition import Composition
 from ccb.diagrams.scenario import Scenario
 from ccb.diagrams.station import StationDiagram, build_station
 from ccb.errors import CcbError, EstimatesError, ExecutionError
-from ccb.models.baxter import NEUTRAL_ARM_Q, arm_joint_names
+from ccb.models.baxter import NEUTRAL_ARM_Q, SIDES, arm_joint_names
 from ccb.pddl import plan as pddl_plan
 from ccb.systems.composition import NullspaceComposition
 from ccb.systems.controllers import ControllerSystem
+from ccb.systems.events import EventMatch
 from ccb.systems.kinematics import ArmKinematics
 from ccb.systems.supervisor import JOINT, POSE, Supervisor, SupervisorSettings, move_controllers
 
@@ -59,7 +61,8 @@ def build_assembly_diagram(
     settings = settings or SupervisorSettings()
     builder = DiagramBuilder()
     station = builder.AddSystem(build_station(scenario, meshcat))
-    kinematics = ArmKinematics("right")
+    arm = settings.arm
+    kinematics = ArmKinematics(arm)
     used = [JOINT, POSE]
     attempts = settings.max_connect_attempts if settings.retry == "next" else 1
     if selector is not None:  # any composition may come first
@@ -84,7 +87,7 @@ def build_assembly_diagram(
             selector=selector,
         )  # fmt: skip
     )
-    arm_state = station.GetOutputPort("right_arm_state")
+    arm_state = station.GetOutputPort(f"{arm}_arm_state")
     composer_settings = ComposerSettings(period=settings.period)
     systems = {}
     for composition, i in slots.items():
@@ -111,16 +114,16 @@ def build_assembly_diagram(
         builder.Connect(composer.GetOutputPort("desired_state"), switch_ports[i])
         systems[composition] = composer
     builder.Connect(supervisor.GetOutputPort("selector"), switch.get_port_selector_input_port())
-    builder.Connect(switch.get_output_port(), station.GetInputPort("right_arm_desired_state"))
-    builder.Connect(
-        supervisor.GetOutputPort("gripper_position"), station.GetInputPort("right_gripper_position")
-    )
+    builder.Connect(switch.get_output_port(), station.GetInputPort(f"{arm}_arm_desired_state"))
+    gripper = station.GetInputPort(f"{arm}_gripper_position")
+    builder.Connect(supervisor.GetOutputPort("gripper_position"), gripper)
     builder.Connect(station.GetOutputPort("body_poses"), supervisor.GetInputPort("body_poses"))
     builder.Connect(arm_state, supervisor.GetInputPort("arm_state"))
+    (other,) = (side for side in SIDES if side != arm)
     hold = builder.AddSystem(ConstantVectorSource(np.r_[NEUTRAL_ARM_Q, np.zeros(7)]))
-    builder.Connect(hold.get_output_port(), station.GetInputPort("left_arm_desired_state"))
-    left = builder.AddSystem(ConstantVectorSource([0.0]))
-    builder.Connect(left.get_output_port(), station.GetInputPort("left_gripper_position"))
+    builder.Connect(hold.get_output_port(), station.GetInputPort(f"{other}_arm_desired_state"))
+    closed = builder.AddSystem(ConstantVectorSource([0.0]))
+    builder.Connect(closed.get_output_port(), station.GetInputPort(f"{other}_gripper_position"))
     diagram = AssemblyDiagram(builder, station, supervisor, systems)
     diagram.set_name(f"assembly_{scenario.furniture}")
     return diagram
@@ -184,8 +187,12 @@ class OnlineSelector:
 
 @dataclass(frozen=True)
 class Fault:
-    """A fault injected when the supervisor's log first shows an event containing `when`.
+    """A fault injected when the supervisor first records an event `when` matches.
 
+    when: an `EventMatch.parse` text, ``[(<action>)] [<step or event>]``: a step's start as
+    the log writes it (``"(insert column base) compose"``; ``"connect"``, any action's), an
+    event kind (``"(insert seat column) connected"``), or an action alone (its first event); an
+    ExecutionError for any other text.
     kind: "bump" turns the arm's joints at once, each by `magnitude` [rad], or with a `seed`
     by U[-magnitude, magnitude] drawn from it (the held part moves with the hand: a part
     displaced before connection; at "<action> compose" it is the start distribution of the
@@ -201,18 +208,27 @@ class Fault:
     seed: int | None = None
     part: str = ""  # the part a knock moves
 
+    def __post_init__(self):
+        """Raise ExecutionError when `when` is not an event to wait for."""
+        self.event_match()
+
+    def event_match(self) -> EventMatch:
+        """The events `when` matches."""
+        return EventMatch.parse(self.when)
+
     def apply(self, diagram, context) -> None:
         """Inject the fault into the assembly's `context` (plant state and welds)."""
         station, plant = diagram.station, diagram.station.plant
+        arm = diagram.supervisor.settings.arm
         plant_context = plant.GetMyMutableContextFromRoot(context)
-        held = [n.split("/")[2] for n in station.welds.active(context) if n.startswith("grasp/")]
-        X_WG = station.gripper_frame("right").CalcPoseInWorld(plant_context)
+        held = [weld.part for weld in station.welds.grasped(context)]
+        X_WG = station.gripper_frame(arm).CalcPoseInWorld(plant_context)
         X_GP = {
             p: X_WG.InvertAndCompose(station.part_body(p).EvalPoseInWorld(plant_context))
             for p in held
         }
         if self.kind == "bump":
-            names = arm_joint_names("right")
+            names = arm_joint_names(arm)
             m = self.magnitude
             dq = (
                 [m] * len(names)
@@ -225,12 +241,12 @@ class Fault:
                 joint.set_angle(
                     plant_context, float(np.clip(joint.get_angle(plant_context) + d, lo, hi))
                 )
-            X_WG = station.gripper_frame("right").CalcPoseInWorld(plant_context)
+            X_WG = station.gripper_frame(arm).CalcPoseInWorld(plant_context)
             for part, X in X_GP.items():  # the held part moves with the hand
                 plant.SetFreeBodyPose(plant_context, station.part_body(part), X_WG.multiply(X))
         elif self.kind == "drop":
             for part in X_GP:  # out of the fingers: it falls from where it is
-                station.welds.grasp(context, "right", part, False)
+                station.welds.grasp(context, arm, part, False)
         elif self.kind == "knock":
             body = station.part_body(self.part)
             X_WP = body.EvalPoseInWorld(plant_context)
@@ -257,7 +273,7 @@ def run_trial(
 
     `method` "estimates" selects by a lookup in `estimates` ({action: EstimateTable});
     "online" by walkouts from the current state at each connect (`OnlineSelector`;
-    `estimates` is unused). `faults` are injected as the supervisor's log reaches them
+    `estimates` is unused). `faults` are injected as the supervisor's events reach them
     (see `Fault`)."""
     from ccb.diagrams.recording import find_visualizer, start_meshcat, write_recording
     from ccb.models.furniture import load_furniture
@@ -289,7 +305,7 @@ def run_trial(
     sup_context = supervisor.GetMyContextFromRoot(context)
     requested_port = supervisor.GetOutputPort("welds")
     active: frozenset = frozenset()
-    pending, applied = list(faults), []
+    pending, applied, seen = [(f, f.event_match()) for f in faults], [], 0
     started = time.perf_counter()
     while not supervisor.state(context).done and context.get_time() < max_sim_s:
         simulator.AdvanceTo(context.get_time() + period)
@@ -300,10 +316,12 @@ def run_trial(
             for name in active - requested:
                 welds.set(simulator.get_mutable_context(), name, False)
             active = requested
-        for fault in list(pending):  # after the welds: a drop releases a grasp made just now
-            if any(fault.when in text for _, text in supervisor.state(context).events):
+        events = supervisor.state(context).events
+        new, seen = events[seen:], len(events)
+        for fault, match in list(pending):  # after the welds: a drop releases a grasp just made
+            if any(map(match, new)):
                 fault.apply(diagram, simulator.get_mutable_context())
-                pending.remove(fault)
+                pending.remove((fault, match))
                 applied.append({**asdict(fault), "t": round(context.get_time(), 3)})
     execution_s = time.perf_counter() - started
     state = supervisor.state(context)
@@ -327,7 +345,7 @@ def run_trial(
         "selection_s": selection_s,
         "execution_s": execution_s,
         "sim_s": context.get_time(),
-        "events": state.events,
+        "events": state.log,
         "faults": applied,  # the injected faults, with the time [s] each was applied
     }
     if record:

@@ -1,0 +1,321 @@
+"""The supervisor's step handlers: one per kind of temporal-graph step, and the retreat.
+
+A handler's `start` commands the step as it begins (fingers, goals, the slot that drives the
+arm); its `poll`, every period after, says whether the step is still `RUNNING`, `DONE` (the
+supervisor goes on to the next step), or `HANDLED`: it failed and the handler has already
+moved the supervisor on (a retry, a recovery, or the trial's failure). Both act on the
+`SupervisorState` in place, through the `Supervisor`'s view of the station (`sup`).
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+from typing import TYPE_CHECKING
+
+import numpy as np
+from pydrake.math import RigidTransform
+
+from ccb.composition import Composition
+from ccb.connection import CCB, check_connection
+from ccb.controllers import FrameGoal
+from ccb.models.baxter import FINGER_OPEN, finger_opening_for
+from ccb.systems.events import ConnectRecord, EventKind
+
+if TYPE_CHECKING:
+    from ccb.systems.supervisor import Supervisor, SupervisorState
+
+JOINT = Composition(("joint",))  # moves: to an IK solution, in joint space
+POSE = Composition(("pose",))  # moves without an IK solution
+
+
+class Outcome(Enum):
+    """A running step's standing after a poll."""
+
+    RUNNING = "running"
+    DONE = "done"  # on to the next step
+    HANDLED = "handled"  # failed; the handler moved the supervisor on itself
+
+
+class StepHandler:
+    """One kind of step: what starting it commands, and when it is over."""
+
+    def start(self, sup: Supervisor, context, s: SupervisorState, action, step, q) -> None:
+        """Command the step as it starts, from arm angles q [rad]."""
+
+    def poll(self, sup: Supervisor, context, s, action, step, elapsed: float, q) -> Outcome:
+        """The step's outcome `elapsed` [s] after it started."""
+        raise NotImplementedError
+
+
+class GripperOpen(StepHandler):
+    """`gripper_open`: open the fingers."""
+
+    def start(self, sup, context, s, action, step, q) -> None:
+        """Open the fingers; out of the pick-up, let the held part go (no grasp weld)."""
+        s.gripper = FINGER_OPEN
+        if s.holding and action.name != sup.settings.pick_up:
+            s.welds = s.welds - {sup.grasp_weld(s.holding)}
+            s.holding = None
+
+    def poll(self, sup, context, s, action, step, elapsed, q) -> Outcome:
+        """Done after `gripper_time`."""
+        return Outcome.DONE if elapsed >= sup.settings.gripper_time else Outcome.RUNNING
+
+
+class GripperClose(StepHandler):
+    """`gripper_close`: close the fingers on the action's part and grasp it."""
+
+    def start(self, sup, context, s, action, step, q) -> None:
+        """Close the fingers to the part's grip width."""
+        s.gripper = finger_opening_for(sup.grip_width(action.args[0]))
+
+    def poll(self, sup, context, s, action, step, elapsed, q) -> Outcome:
+        """After `gripper_time`, with the gripper within `grasp_tolerance` of the part's
+        grasp frame: request the grasp weld, done. Else the grasp closed on nothing: the
+        part's pick-up restarts (`Supervisor.recover_pickup`), handled."""
+        if elapsed < sup.settings.gripper_time:
+            return Outcome.RUNNING
+        obj = action.args[0]
+        X_err = sup.gripper().InvertAndCompose(sup.frame(obj, "grasp"))
+        if np.linalg.norm(X_err.translation()) > sup.settings.grasp_tolerance:
+            sup.log(context, s, EventKind.CLOSED_ON_NOTHING, part=obj)
+            sup.recover_pickup(context, s, obj, q)
+            return Outcome.HANDLED
+        s.welds = s.welds | {sup.grasp_weld(obj)}
+        s.holding = obj
+        s.carry_z = float(sup.gripper().translation()[2]) + sup.carry_rise
+        return Outcome.DONE
+
+
+class Move(StepHandler):
+    """`move <target>`: a frame to the target's pose (pre_grasp, grasp, post_grasp, ready)."""
+
+    def start(self, sup, context, s, action, step, q) -> None:
+        """Set the target's pose, and the moves to it: by IK and the joint controller
+        through waypoints, else by the `pose` controller (`move_to`). The grasp goes down
+        the approach planned at the pre-grasp; a ValueError for an unknown target."""
+        cfg, target, obj = sup.settings, step.target, action.args[0]
+        X_GF = RigidTransform()
+        if target == "grasp" and s.grasp_q is not None:
+            # Down the approach through IK waypoints, near a straight line: the fingers clear
+            # a table leg by 7 mm a side, and one joint-space step swung them into it.
+            X = sup.frame(obj, "grasp")
+            # Each is solved from the one before (the grasp planned at the pre-grasp may lie
+            # on another IK branch, and the swing between branches swept the leg over).
+            path, q_prev = [], q
+            for k in range(cfg.approach_steps - 1, -1, -1):
+                back = k * cfg.pre_grasp / cfg.approach_steps
+                q_k = sup.kinematics.solve_ik(X.multiply(RigidTransform([0.0, 0.0, -back])), q_prev)
+                if q_k is not None and np.max(np.abs(q_k - q_prev)) < cfg.branch_jump:
+                    path, q_prev = [*path, q_k], q_k
+                elif k == 0:
+                    path.append(s.grasp_q)  # the grasp planned at the pre-grasp
+            s.slot, s.X_GF, s.goals = sup.slots[JOINT], RigidTransform(), {"joint": path[0]}
+            s.grasp_q, s.waypoints = None, path[1:]
+            return
+        if target in ("pre_grasp", "grasp"):
+            X = sup.frame(obj, "grasp")
+            if target == "pre_grasp":
+                # Solve the grasp first, then the pre-grasp (backed off along the gripper's z,
+                # its approach) next to it: both on one IK branch, so the approach is short.
+                s.grasp_q = sup.kinematics.solve_ik(X, q)
+                if s.grasp_q is not None:
+                    q = s.grasp_q
+                X = X.multiply(RigidTransform([0.0, 0.0, -cfg.pre_grasp]))
+            goal = FrameGoal(X.GetAsMatrix4())
+        elif target == "post_grasp":
+            X = sup.gripper()
+            X_up = RigidTransform(X.rotation(), X.translation() + [0.0, 0.0, cfg.lift])
+            goal = FrameGoal(X_up.GetAsMatrix4())
+        elif target == "ready":
+            c = sup.connection(action)
+            X_GF = sup.site_in_gripper(c.part, c.part_site)
+            X_WT = sup.frame(c.target, c.target_site)
+            X = X_WT.multiply(RigidTransform([0.0, 0.0, cfg.ready]))
+            goal = FrameGoal(X.GetAsMatrix4(), c.angles)
+        else:
+            raise ValueError(f"unknown move target {target!r}")
+        move_to(sup, context, s, goal, X_GF, q, straight=target == "post_grasp")
+
+    def poll(self, sup, context, s, action, step, elapsed, q) -> Outcome:
+        """Met with waypoints left: on to the next, running. Met at the last: done. On bad
+        progress or after `move_timeout`: in the pick-up with no part in the hand, the
+        pick-up restarts, handled; else done (a ready pose near enough lets compose try)."""
+        status = sup.status(context, s.slot)
+        if status.met and s.waypoints:  # on to the next waypoint: restart the composition
+            s.goals, s.waypoints = {"joint": s.waypoints[0]}, s.waypoints[1:]
+            s.step_id += 1
+            return Outcome.RUNNING
+        if status.met:
+            return Outcome.DONE
+        if status.bad_progress or elapsed > sup.settings.move_timeout:
+            sup.log(context, s, EventKind.NOT_CONVERGED, step=step)
+            if action.name == sup.settings.pick_up and not (s.holding and sup.in_hand(s.holding)):
+                sup.recover_pickup(context, s, action.args[0], q)
+                return Outcome.HANDLED
+            return Outcome.DONE
+        return Outcome.RUNNING
+
+
+def move_to(sup, context, s, goal: FrameGoal, X_GF: RigidTransform, q, straight=False) -> None:
+    """Drive frame X_GF (on the gripper) to `goal`. Moves go by IK and the joint controller
+    (the pose controller from a pre-grasp often ends pinned at the elbow's limit);
+    `straight` ones (the lifts off a part) by the pose controller, whose path is a straight
+    line in space; so does a move with no IK solution."""
+    cfg = sup.settings
+    s.waypoints = []
+    if straight:
+        s.slot, s.X_GF, s.goals = sup.slots[POSE], X_GF, {"pose": goal}
+        return
+    R_WF = sup.gripper().multiply(X_GF).rotation().matrix()
+    X_WG = RigidTransform(goal.nearest(R_WF)).multiply(X_GF.inverse())
+    # Arrive from above: first to the pose `transit` higher, then down to it, both on one
+    # IK branch, so the fingers and the held part do not sweep the table's parts. A
+    # carried part first rises straight up to, and arrives from, `carry_z` (see Supervisor).
+    path = []
+    z_min = s.carry_z if s.holding else -np.inf
+    X_now = sup.gripper()
+    if X_now.translation()[2] < z_min - cfg.carry_slack:
+        p_up = np.r_[X_now.translation()[:2], z_min]
+        if (q_up := sup.kinematics.solve_ik(RigidTransform(X_now.rotation(), p_up), q)) is not None:
+            path, q = [q_up], q_up
+    z_above = max(X_WG.translation()[2] + cfg.transit, z_min)
+    above = RigidTransform(X_WG.rotation(), np.r_[X_WG.translation()[:2], z_above])
+    if (q_above := sup.kinematics.solve_ik(above, q)) is not None:
+        path, q = [*path, q_above], q_above
+    q_goal = sup.kinematics.solve_ik(X_WG, q)
+    if q_goal is not None and JOINT in sup.slots:
+        s.slot, s.X_GF = sup.slots[JOINT], RigidTransform()
+        s.goals, s.waypoints = {"joint": [*path, q_goal][0]}, [*path, q_goal][1:]
+    else:
+        sup.log(context, s, EventKind.NO_IK)
+        s.slot, s.X_GF, s.goals = sup.slots[POSE], X_GF, {"pose": goal}
+
+
+class Compose(StepHandler):
+    """`compose`: the selected composition drives the held part's site onto the target's."""
+
+    def start(self, sup, context, s, action, step, q) -> None:
+        """Select the composition (online at the action's first attempt, with a selector;
+        else the ranking's best, or with retry "next" the next), set its goals and slot,
+        and at the first attempt open the action's ConnectRecord."""
+        c = sup.connection(action)
+        X_WT = sup.frame(c.target, c.target_site)
+        selection_s = None
+        if s.attempt == 0 and sup.selector is not None:
+            ranked, selection_s = sup.selector(action, q, X_WT)
+            s.ranked = {**s.ranked, str(action): ranked}  # new: the state is copied shallowly
+        composition, p_hat = sup.composition_for(s, action)
+        s.slot = sup.slots[composition]
+        s.X_GF = sup.site_in_gripper(c.part, c.part_site)
+        goals = {}
+        for name in composition.priority:
+            controller = sup.controller(name)
+            if controller.goal_type == "joint":
+                j, kin = controller.joint, sup.kinematics
+                goals[name] = controller.goal_from(float(q[j]), kin.q_lo[j], kin.q_hi[j])
+            else:
+                goals[name] = FrameGoal(X_WT.GetAsMatrix4(), c.angles)
+        s.goals, s.compose_updates = goals, 0
+        s.start_error = ready_error(sup, X_WT, s.X_GF, c.angles)
+        if s.attempt == 0:  # the first attempt of this connect action
+            s.connects.append(
+                ConnectRecord(
+                    str(action), c.part, c.target, composition.label, p_hat, [], selection_s
+                )
+            )
+
+    def poll(self, sup, context, s, action, step, elapsed, q) -> Outcome:
+        """Done when the composition meets its objectives, on bad progress, or after
+        `compose_updates` updates (recorded for the connect attempt)."""
+        status = sup.status(context, s.slot)
+        if status.met or status.bad_progress or status.updates >= sup.settings.compose_updates:
+            s.compose_updates = int(status.updates)
+            return Outcome.DONE
+        return Outcome.RUNNING
+
+
+def ready_error(sup, X_WT: RigidTransform, X_GF: RigidTransform, angles) -> tuple:
+    """([m], [rad]) between the held site and the ideal ready pose as the composition
+    starts: the tracking error the walkouts' `ready` starts model."""
+    X_WF = sup.gripper().multiply(X_GF)
+    X_ready = X_WT.multiply(RigidTransform([0.0, 0.0, sup.settings.ready]))
+    X_goal = RigidTransform(
+        FrameGoal(X_ready.GetAsMatrix4(), angles).nearest(X_WF.rotation().matrix())
+    )
+    X_err = X_goal.InvertAndCompose(X_WF)
+    angle = X_err.rotation().ToAngleAxis().angle()
+    return float(np.linalg.norm(X_err.translation())), float(angle)
+
+
+class Connect(StepHandler):
+    """`connect`: the IKEA environment's connection check (`ccb.connection`)."""
+
+    def poll(self, sup, context, s, action, step, elapsed, q) -> Outcome:
+        """Check at once, recorded as an attempt. Passed: request the connection weld,
+        done. Failed, handled: the action again from its first move, or after
+        `max_connect_attempts` the trial's failure."""
+        c = sup.connection(action)
+        check = check_connection(
+            sup.frame(c.part, c.part_site).GetAsMatrix4(),
+            sup.frame(c.target, c.target_site).GetAsMatrix4(),
+            c.angles,
+            CCB,
+        )
+        record = s.connects[-1]
+        composition, _ = sup.composition_for(s, action)
+        record.attempts.append(
+            {
+                "success": bool(check.passed),
+                "composition": composition.label,
+                "distance_m": float(check.distance),
+                "reason": check.reason,
+                "updates": s.compose_updates,
+                "start_error_m": round(s.start_error[0], 5),
+                "start_error_rad": round(s.start_error[1], 5),
+                "t": round(context.get_time(), 3),
+            }
+        )
+        if check.passed:
+            s.welds = s.welds | {sup.connection_weld(c.part, c.target)}
+            sup.log(context, s, EventKind.CONNECTED, part=c.part, target=c.target)
+            s.attempt = 0
+            return Outcome.DONE
+        s.attempt += 1
+        sup.log(
+            context, s, EventKind.CONNECT_FAILED, part=c.part, target=c.target, reason=check.reason
+        )
+        if s.attempt >= sup.settings.max_connect_attempts:
+            sup.fail(context, s, f"{action} failed {s.attempt} times")
+            return Outcome.HANDLED
+        ready = [i for i, st in enumerate(sup.steps(action)) if st.kind == "move"][0]
+        sup.start_step(context, s, ready, q)
+        return Outcome.HANDLED
+
+
+class Retreat(StepHandler):
+    """The back-off after an action other than the pick-up (not a step of the basis)."""
+
+    def start(self, sup, context, s, action, step, q) -> None:
+        """The gripper backs off `retreat` along world up, by the pose controller (a
+        straight line)."""
+        X = sup.gripper()
+        X_up = RigidTransform(X.rotation(), X.translation() + [0.0, 0.0, sup.settings.retreat])
+        move_to(sup, context, s, FrameGoal(X_up.GetAsMatrix4()), RigidTransform(), q, True)
+
+    def poll(self, sup, context, s, action, step, elapsed, q) -> Outcome:
+        """Done after `gripper_time`: the fingers, opened just before, are clear."""
+        return Outcome.DONE if elapsed >= sup.settings.gripper_time else Outcome.RUNNING
+
+
+HANDLERS: dict[str, StepHandler] = {
+    "gripper_open": GripperOpen(),
+    "gripper_close": GripperClose(),
+    "move": Move(),
+    "compose": Compose(),
+    "connect": Connect(),
+}
+"""The handler of each step kind the supervisor runs (the basis's `controller` and `action`
+steps have none)."""
+
+RETREAT = Retreat()
