@@ -30,8 +30,7 @@ from ccb.diagrams.station import StationDiagram, build_station
 from ccb.errors import CcbError, EstimatesError, ExecutionError
 from ccb.models.baxter import NEUTRAL_ARM_Q, SIDES, arm_joint_names
 from ccb.pddl import plan as pddl_plan
-from ccb.systems.composition import NullspaceComposition
-from ccb.systems.controllers import ControllerSystem
+from ccb.systems.composition import NullspaceComposition, add_composition
 from ccb.systems.events import EventMatch
 from ccb.systems.kinematics import ArmKinematics
 from ccb.systems.supervisor import JOINT, POSE, Supervisor, SupervisorSettings, move_controllers
@@ -91,25 +90,18 @@ def build_assembly_diagram(
     composer_settings = ComposerSettings(period=settings.period)
     systems = {}
     for composition, i in slots.items():
-        composer = builder.AddSystem(
-            NullspaceComposition(
-                composition, kinematics, composer_settings, scenario.plant_config.time_step
-            )
-        )
+        added = add_composition(
+            builder, composition, move_controllers(basis, composition.priority), kinematics,
+            arm_state, settings=composer_settings,
+            plant_time_step=scenario.plant_config.time_step, suffix=f"_{i}",
+        )  # fmt: skip
+        composer = added.composer
         composer.set_name(f"composition_{i}[{composition.label}]")
-        builder.Connect(arm_state, composer.GetInputPort("arm_state"))
         builder.Connect(supervisor.GetOutputPort(f"step_{i}"), composer.GetInputPort("step"))
-        controllers = move_controllers(basis, composition.priority)
-        for name in composition.priority:
-            system = builder.AddSystem(
-                ControllerSystem(f"{name}_{i}", controllers[name], kinematics)
-            )
-            builder.Connect(arm_state, system.GetInputPort("arm_state"))
-            builder.Connect(
-                supervisor.GetOutputPort(f"goal_{i}_{name}"), system.GetInputPort("goal")
-            )
-            builder.Connect(supervisor.GetOutputPort(f"grasp_{i}"), system.GetInputPort("grasp"))
-            builder.Connect(system.GetOutputPort("task"), composer.GetInputPort(f"task_{name}"))
+        for name, port in added.goal_inputs.items():
+            builder.Connect(supervisor.GetOutputPort(f"goal_{i}_{name}"), port)
+        for port in added.grasp_inputs:
+            builder.Connect(supervisor.GetOutputPort(f"grasp_{i}"), port)
         builder.Connect(composer.GetOutputPort("status"), supervisor.GetInputPort(f"status_{i}"))
         builder.Connect(composer.GetOutputPort("desired_state"), switch_ports[i])
         systems[composition] = composer

@@ -145,6 +145,8 @@ def _montecarlo_rate(scale: Scale, seed: int):
     from pydrake.systems.analysis import MonteCarloSimulation, Simulator
     from pydrake.systems.framework import EventStatus
 
+    from ccb.systems.composition import composition_status
+
     started = time.perf_counter()
     items = []
     for config, labels in _configs("dynamic", scale):
@@ -172,8 +174,8 @@ def _montecarlo_rate(scale: Scale, seed: int):
         sub = d.composer.GetMyContextFromRoot(context)
 
         def monitor(_):  # the walkout's early stop, as in WalkoutWorker
-            x = status.Eval(sub)
-            if x[1] or x[2] or x[3] >= steps:
+            x = composition_status(status.Eval(sub))
+            if x.met or x.bad_progress or x.updates >= steps:
                 return EventStatus.ReachedTermination(d.composer, "walkout done")
             return EventStatus.DidNothing()
 

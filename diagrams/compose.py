@@ -36,7 +36,6 @@ from ccb.controllers import (
 )
 from ccb.diagrams.scenario import Scenario
 from ccb.diagrams.station import (
-    Station,
     StationDiagram,
     _mine,
     build_station,
@@ -46,7 +45,13 @@ from ccb.diagrams.walkout import connect_task
 from ccb.errors import ControllerError, ModelError
 from ccb.io import check_outputs
 from ccb.models.baxter import FINGER_OPEN, NEUTRAL_ARM_Q, SIDES, arm_joint_names
-from ccb.systems.composition import NullspaceComposition
+from ccb.models.furniture import site_in_gripper
+from ccb.systems.composition import (
+    STATUS_FIELDS,
+    NullspaceComposition,
+    add_composition,
+    composition_status,
+)
 from ccb.systems.controllers import ControllerSystem
 from ccb.systems.kinematics import ArmKinematics
 
@@ -114,22 +119,13 @@ def build_compose_diagram(
     builder = DiagramBuilder()
     station = builder.AddSystem(build_station(scenario, meshcat))
     kinematics = ArmKinematics(side)
-    composer = builder.AddSystem(
-        NullspaceComposition(composition, kinematics, settings, scenario.plant_config.time_step)
-    )
     arm_state = station.GetOutputPort(f"{side}_arm_state")
-    builder.Connect(arm_state, composer.get_input_port(0))
-    systems = {}
-    for name in composition.priority:
-        system = builder.AddSystem(ControllerSystem(name, controllers[name], kinematics))
-        builder.Connect(arm_state, system.GetInputPort("arm_state"))
-        builder.Connect(system.GetOutputPort("task"), composer.GetInputPort(f"task_{name}"))
-        builder.ExportInput(system.GetInputPort("goal"), f"goal_{name}")
-        systems[name] = system
-    first, *rest = systems.values()
-    grasp = builder.ExportInput(first.GetInputPort("grasp"), "grasp")
-    for system in rest:
-        builder.ConnectInput(grasp, system.GetInputPort("grasp"))
+    added = add_composition(
+        builder, composition, controllers, kinematics, arm_state, settings=settings,
+        plant_time_step=scenario.plant_config.time_step,
+    )  # fmt: skip
+    added.export(builder)
+    composer, systems = added.composer, added.controllers
     desired = station.GetInputPort(f"{side}_arm_desired_state")
     builder.Connect(composer.GetOutputPort("desired_state"), desired)
     for other in SIDES:
@@ -144,13 +140,6 @@ def build_compose_diagram(
     diagram = ComposeDiagram(builder, station, composer, systems, kinematics)
     diagram.set_name(f"compose[{composition.label}]")
     return diagram
-
-
-def site_in_gripper(station: Station, part: str, site: str) -> RigidTransform:
-    """X_GF: the part's site F in the gripper frame G when the part is grasped."""
-    X_PG = station.frame(part, "grasp").GetFixedPoseInBodyFrame()
-    X_PF = station.frame(part, site).GetFixedPoseInBodyFrame()
-    return X_PG.InvertAndCompose(X_PF)
 
 
 def put_in_hand(diagram: ComposeDiagram, context, part: str, q: np.ndarray, side="right"):
@@ -242,10 +231,11 @@ def run_until_done(
         if record_q:
             q_log.append(arm_state.Eval(root_context)[:n].copy())
         x = composer.GetOutputPort("status").Eval(sub)
-        updates = int(x[3])
+        head = composition_status(x)
+        updates = int(head.updates)
         if updates > len(log):
-            log.append([root_context.get_time(), *x[4:]])
-        if x[1] or x[2] or updates >= steps:
+            log.append([root_context.get_time(), *x[len(STATUS_FIELDS) :]])
+        if head.met or head.bad_progress or updates >= steps:
             return EventStatus.ReachedTermination(composer, "done")
         return EventStatus.DidNothing()
 
@@ -310,7 +300,8 @@ def run_compose(
     q0 = sample_start(diagram, context, rng, task.part)
     station = diagram.station
     plant_context = station.plant.GetMyContextFromRoot(context)
-    X_GF = site_in_gripper(station, task.part, task.part_site)
+    station.frame(task.part, task.part_site)  # a ModelError naming the part or site if unknown
+    X_GF = site_in_gripper(station.plant, station.parts[task.part], task.part_site)
     X_WGoal = station.frame(task.target, task.target_site).CalcPoseInWorld(plant_context)
     diagram.kinematics.check_reachable(X_WGoal.translation(), X_GF)
     kin = diagram.kinematics

@@ -104,9 +104,15 @@ from ccb.models.baxter import (
     gripper_frame_name,
     reduced_urdf,
 )
-from ccb.models.furniture import FurnitureSpec, load_furniture, make_parser, part_sdf
+from ccb.models.furniture import (
+    FurnitureSpec,
+    load_furniture,
+    make_parser,
+    part_sdf,
+    site_in_gripper,
+)
 from ccb.stats import Outcome
-from ccb.systems.composition import CompiledComposition, NullspaceComposition
+from ccb.systems.composition import add_composition
 from ccb.systems.controllers import ControllerSystem
 from ccb.systems.kinematics import ArmKinematics
 
@@ -403,25 +409,14 @@ class WalkoutDiagram(Diagram):
         if composition is not None:
             kin = kinematics or ArmKinematics(config.side)
             arm_state = self.plant.get_state_output_port(self.arm)
-            chosen = [controllers[name] for name in composition.priority]
-            if CompiledUpdate.supports(chosen):
-                composer = builder.AddSystem(
-                    CompiledComposition(
-                        composition, kin, controllers, config.settings, config.time_step,
-                        end_after=config.steps,
-                    )
-                )  # fmt: skip
-                for name in composition.priority:
-                    builder.ExportInput(composer.GetInputPort(f"goal_{name}"), f"goal_{name}")
-                builder.ExportInput(composer.GetInputPort("grasp"), "grasp")
-            else:  # a user's controller, in Python: ControllerSystems feed the composition
-                composer = builder.AddSystem(
-                    NullspaceComposition(
-                        composition, kin, config.settings, config.time_step, config.steps
-                    )
-                )
-                self._add_controller_systems(builder, composer, composition, controllers, kin)
-            builder.Connect(arm_state, composer.GetInputPort("arm_state"))
+            # Compiled when every controller is a built-in kind; a user's Python controller
+            # runs through ControllerSystems feeding the composition.
+            added = add_composition(
+                builder, composition, controllers, kin, arm_state, settings=config.settings,
+                plant_time_step=config.time_step, end_after=config.steps, compiled=True,
+            )  # fmt: skip
+            added.export(builder)
+            composer, self.controllers = added.composer, added.controllers
             desired = self.plant.get_desired_state_input_port(self.arm)
             builder.Connect(composer.GetOutputPort("desired_state"), desired)
             self.composer = composer
@@ -431,20 +426,6 @@ class WalkoutDiagram(Diagram):
             self._exclude_robot_contacts()
         builder.ExportOutput(self.scene_graph.get_query_output_port(), "query_object")
         builder.BuildInto(self)
-
-    def _add_controller_systems(self, builder, composer, composition, controllers, kin) -> None:
-        arm_state = self.plant.get_state_output_port(self.arm)
-        grasp = None  # one input for all controllers: they share one frame state per q
-        for name in composition.priority:
-            system = builder.AddSystem(ControllerSystem(name, controllers[name], kin))
-            builder.Connect(arm_state, system.GetInputPort("arm_state"))
-            builder.Connect(system.GetOutputPort("task"), composer.GetInputPort(f"task_{name}"))
-            builder.ExportInput(system.GetInputPort("goal"), f"goal_{name}")
-            if grasp is None:
-                grasp = builder.ExportInput(system.GetInputPort("grasp"), "grasp")
-            else:
-                builder.ConnectInput(grasp, system.GetInputPort("grasp"))
-            self.controllers[name] = system
 
     def set_goals(self, context, goals: dict) -> None:
         """Fix each controller's `goal_<name>` input in `context` from `goals` (name -> a
@@ -560,9 +541,7 @@ class WalkoutWorker:
         self._checker_context = self._checker.CreateDefaultContext()
         self._checker_plant = self._checker.plant.GetMyMutableContextFromRoot(self._checker_context)
         plant, held = self._checker.plant, self._checker.part_body.model_instance()
-        X_PG = plant.GetFrameByName("grasp", held).GetFixedPoseInBodyFrame()
-        X_PF = plant.GetFrameByName(self.task.part_site, held).GetFixedPoseInBodyFrame()
-        self.X_GF = X_PG.InvertAndCompose(X_PF)  # the held part's site in the gripper frame
+        self.X_GF = site_in_gripper(plant, held, self.task.part_site)
         X_TS = self._checker.plant.GetFrameByName(self.task.target_site).GetFixedPoseInBodyFrame()
         self._X_ST = X_TS.inverse()  # the target's body in its site frame
         self._runs: dict[Composition, _Run] = {}

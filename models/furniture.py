@@ -32,6 +32,7 @@ from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
+from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
@@ -413,6 +414,14 @@ def check_actions(spec: FurnitureSpec, actions: Iterable[str]) -> None:
                 f"connection {c.part} -> {c.target} of '{spec.name}' has action '{c.action}', "
                 f"which the basis does not define; it has: {', '.join(known)}"
             )
+
+
+def site_in_gripper(plant: MultibodyPlant, part: ModelInstanceIndex, site: str) -> RigidTransform:
+    """X_GF: the site frame F of the part `part` (its model instance in `plant`) in the
+    gripper frame G, when the part is held at its grasp frame (G coincides with it)."""
+    X_PG = plant.GetFrameByName(GRASP_FRAME, part).GetFixedPoseInBodyFrame()
+    X_PF = plant.GetFrameByName(site, part).GetFixedPoseInBodyFrame()
+    return X_PG.InvertAndCompose(X_PF)
 
 
 def make_parser(plant: MultibodyPlant) -> Parser:

@@ -39,6 +39,7 @@ ControllerSystems feeding a NullspaceComposition. Walkouts run it.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.containers import namedview
@@ -47,8 +48,11 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import (
     BasicVector,
     Context_,
+    DiagramBuilder,
     EventStatus,
+    InputPort,
     LeafSystem,
+    OutputPort,
     ValueProducer,
 )
 
@@ -57,6 +61,7 @@ from ccb.composer import CompiledUpdate, Composer, ComposerSettings, Progress
 from ccb.composition import MAX_CONTROLLERS, Composition
 from ccb.controllers import Controller, FrameGoal, TaskStep
 from ccb.errors import ControllerError
+from ccb.systems.controllers import ControllerSystem
 from ccb.systems.kinematics import ArmKinematics
 
 _CONTEXT = Context_[float]
@@ -338,3 +343,70 @@ class CompiledComposition(NullspaceComposition):
         tasks, X_GF = self._packed.Eval(context)
         q = self._arm_state.Eval(context)[: self._n]
         return self._compiled.update(q, q_cmd, X_GF, tasks, progress)
+
+
+@dataclass
+class AddedComposition:
+    """What `add_composition` added: the composer, its controllers' systems (none when
+    compiled) and the inputs the caller connects or exports: one goal input per controller
+    and every grasp input (X_GF, one per controller system, or the compiled composer's)."""
+
+    composer: NullspaceComposition
+    controllers: dict[str, ControllerSystem]
+    goal_inputs: dict[str, InputPort]
+    grasp_inputs: list[InputPort]
+
+    def export(self, builder: DiagramBuilder) -> None:
+        """Export the goal inputs as ``goal_<name>`` and every grasp input as one ``grasp``."""
+        for name, port in self.goal_inputs.items():
+            builder.ExportInput(port, f"goal_{name}")
+        first, *rest = self.grasp_inputs
+        grasp = builder.ExportInput(first, "grasp")
+        for port in rest:
+            builder.ConnectInput(grasp, port)
+
+
+def add_composition(
+    builder: DiagramBuilder,
+    composition: Composition,
+    controllers,
+    kinematics: ArmKinematics,
+    arm_state: OutputPort,
+    *,
+    settings: ComposerSettings | None = None,
+    plant_time_step: float = 0.0,
+    end_after: int = 0,
+    compiled: bool = False,
+    suffix: str = "",
+) -> AddedComposition:
+    """Add one composition of `controllers` (name -> Controller) to `builder`, the arm's
+    measured state `arm_state` feeding it and its controllers: a `CompiledComposition` when
+    `compiled` and every controller has a compiled task, else a `NullspaceComposition` fed
+    by one `ControllerSystem` per controller (named ``<name><suffix>``). The other arguments
+    are NullspaceComposition's. The caller connects `desired_state` (and `status`, `step`)."""
+    missing = [n for n in composition.priority if n not in controllers]
+    if missing:
+        raise ControllerError(f"no controller named {', '.join(map(repr, missing))}")
+    chosen = {name: controllers[name] for name in composition.priority}
+    if compiled and CompiledUpdate.supports(chosen.values()):
+        composer = builder.AddSystem(
+            CompiledComposition(
+                composition, kinematics, chosen, settings, plant_time_step, end_after
+            )
+        )
+        builder.Connect(arm_state, composer.GetInputPort("arm_state"))
+        goals = {name: composer.GetInputPort(f"goal_{name}") for name in chosen}
+        return AddedComposition(composer, {}, goals, [composer.GetInputPort("grasp")])
+    composer = builder.AddSystem(
+        NullspaceComposition(composition, kinematics, settings, plant_time_step, end_after)
+    )
+    builder.Connect(arm_state, composer.GetInputPort("arm_state"))
+    systems = {}
+    for name, controller in chosen.items():
+        system = builder.AddSystem(ControllerSystem(f"{name}{suffix}", controller, kinematics))
+        builder.Connect(arm_state, system.GetInputPort("arm_state"))
+        builder.Connect(system.GetOutputPort("task"), composer.GetInputPort(f"task_{name}"))
+        systems[name] = system
+    goals = {name: system.GetInputPort("goal") for name, system in systems.items()}
+    grasps = [system.GetInputPort("grasp") for system in systems.values()]
+    return AddedComposition(composer, systems, goals, grasps)

@@ -17,7 +17,7 @@ from pydrake.math import RigidTransform
 
 from ccb.composition import Composition
 from ccb.connection import CCB, check_connection
-from ccb.controllers import FrameGoal
+from ccb.controllers import FrameGoal, GoalRequest, goals_for
 from ccb.models.baxter import FINGER_OPEN, finger_opening_for
 from ccb.systems.events import ConnectRecord, EventKind
 
@@ -208,15 +208,10 @@ class Compose(StepHandler):
         composition, p_hat = sup.composition_for(s, action)
         s.slot = sup.slots[composition]
         s.X_GF = sup.site_in_gripper(c.part, c.part_site)
-        goals = {}
-        for name in composition.priority:
-            controller = sup.controller(name)
-            if controller.goal_type == "joint":
-                j, kin = controller.joint, sup.kinematics
-                goals[name] = controller.goal_from(float(q[j]), kin.q_lo[j], kin.q_hi[j])
-            else:
-                goals[name] = FrameGoal(X_WT.GetAsMatrix4(), c.angles)
-        s.goals, s.compose_updates = goals, 0
+        kin = sup.kinematics
+        request = GoalRequest(FrameGoal(X_WT.GetAsMatrix4(), c.angles), q, kin.q_lo, kin.q_hi)
+        controllers = {name: sup.controller(name) for name in composition.priority}
+        s.goals, s.compose_updates = goals_for(controllers, request), 0
         s.start_error = ready_error(sup, X_WT, s.X_GF, c.angles)
         if s.attempt == 0:  # the first attempt of this connect action
             s.connects.append(

@@ -51,6 +51,7 @@ from ccb.composition import Composition
 from ccb.controllers import FrameGoal, JointController, controllers_from_basis
 from ccb.errors import ControllerError
 from ccb.models.baxter import FINGER_OPEN, SIDES, arm_joint_names
+from ccb.models.furniture import site_in_gripper
 from ccb.systems.composition import STATUS_FIELDS, CompositionStatus, composition_status
 from ccb.systems.events import ConnectRecord, Event, EventKind
 from ccb.systems.steps import HANDLERS, JOINT, POSE, RETREAT, Outcome
@@ -429,9 +430,8 @@ class Supervisor(LeafSystem):
 
     def site_in_gripper(self, part: str, site: str) -> RigidTransform:
         """X_GF: `part`'s `site` in the gripper frame, when the part is held at its grasp."""
-        X_PG = self._station.frame(part, "grasp").GetFixedPoseInBodyFrame()
-        X_PS = self._station.frame(part, site).GetFixedPoseInBodyFrame()
-        return X_PG.InvertAndCompose(X_PS)
+        self._station.frame(part, site)  # a ModelError naming the part or site if unknown
+        return site_in_gripper(self._station.plant, self._station.parts[part], site)
 
     def connection(self, action):
         """The furniture's connection that connect `action` makes."""

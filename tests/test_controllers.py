@@ -25,6 +25,7 @@ from ccb.diagrams import compose as C
 from ccb.diagrams.scenario import Scenario
 from ccb.diagrams.walkout import WalkoutConfig, WalkoutWorker
 from ccb.errors import ControllerError
+from ccb.models.furniture import site_in_gripper
 from ccb.nullspace import compose, nullspace_projector, pointwise_prediction
 from ccb.stats import Outcome
 from ccb.systems.kinematics import ArmKinematics
@@ -114,7 +115,7 @@ def test_no_joint_passes_its_limit_on_any_logged_sample(insert_diagram):
     d = insert_diagram
     rng = np.random.default_rng(11)
     site = "column-base__0_90_180_270__conn_site1"
-    X_GF_col = C.site_in_gripper(d.station, "column", site)
+    X_GF_col = site_in_gripper(d.station.plant, d.station.parts["column"], site)
     for _ in range(3):
         context = d.CreateDefaultContext()
         q_goal = C.sample_start(d, context, rng, "column")
