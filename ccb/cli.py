@@ -348,7 +348,10 @@ def _add_assemble(sub) -> None:
         help="estimate tables (default: the shipped ones, from 500 dynamic walkouts)",
     )  # fmt: skip
     p.add_argument("--method", choices=METHODS, default="estimates", help="composition selection")
-    p.add_argument("--retry", choices=RETRIES, default="same", help="after a failed connect")
+    p.add_argument(
+        "--retry", choices=RETRIES, help="after a failed connect (default: the scenario's, same)"
+    )
+    p.add_argument("--scenario", type=_path, help="scenario YAML of every trial (seed: per trial)")
     p.add_argument(
         "--bump", type=_number(0.0, math.pi), default=0.0, metavar="RAD",
         help="turn every arm joint by U[-RAD, RAD] as each connect starts (calibration runs)",
@@ -384,7 +387,7 @@ def _run_assemble(args) -> dict:
         args.furniture, args.trials, args.seed, estimates_paths=args.estimates,
         method=args.method, retry=args.retry, record=args.record, results=results,
         resume=args.resume, progress=not args.quiet, on_trial=line, bump=args.bump,
-        furniture_path=args.furniture_path or (), basis=_basis(args),
+        furniture_path=args.furniture_path or (), basis=_basis(args), scenario=args.scenario,
     )  # fmt: skip
     from ccb.stats import wilson_interval
 

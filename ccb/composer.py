@@ -24,60 +24,25 @@ and the controllers' steps in the same compiled call (``ccb.task_kernel.update``
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass
 
 import numpy as np
 
 from ccb import nullspace_kernel, task_kernel
-from ccb.checks import is_finite
 from ccb.controllers import TaskStep, _array, check_task_steps
 from ccb.errors import ControllerError
 from ccb.nullspace import (
     DEFAULT_DAMPING,
-    DEFAULT_FORMULA,
     DEFAULT_THRESHOLD,
-    FORMULAS,
     _levels,
     _NonFinite,
     _settings,
     _vector,
     step_bounds,
 )
+from ccb.settings import ComposerSettings
 
-DEFAULT_PERIOD = 0.05  # [s] controller update period (20 Hz)
 _F64 = np.dtype(np.float64)  # compared by identity on the hot path (a dtype == costs ~1 µs)
-
-
-@dataclass(frozen=True)
-class ComposerSettings:
-    """How a composition turns controller steps into a joint step."""
-
-    period: float = DEFAULT_PERIOD  # [s] between updates
-    formula: str = DEFAULT_FORMULA  # or "projection", the paper's plain form
-    window: int = 20  # [updates] without progress before bad progress
-    progress: float = 0.01  # fraction of φ_a that counts as progress
-    min_step: float = 1e-7  # [rad] an applied step shorter than this is no step
-    margin: float = 0.01  # [rad] kept from each position limit
-    centering: float = 0.05  # gain of the joint-centring task; 0 turns it off
-
-    def __post_init__(self):
-        """Raise ControllerError on the first setting of the wrong type or out of range."""
-        if not (is_finite(self.period) and self.period > 0):
-            raise ControllerError(f"the update period must be positive, not {self.period!r}")
-        if not (isinstance(self.formula, str) and self.formula in FORMULAS):
-            raise ControllerError(
-                f"unknown formula {self.formula!r}; use one of {', '.join(FORMULAS)}"
-            )
-        window = self.window
-        if isinstance(window, bool) or not isinstance(window, numbers.Integral) or window < 1:
-            raise ControllerError(f"the window must be a positive integer, not {window!r}")
-        if not (is_finite(self.progress) and 0 <= self.progress < 1):
-            raise ControllerError(f"progress must be a fraction in [0, 1), not {self.progress!r}")
-        for name in ("min_step", "margin", "centering"):
-            value = getattr(self, name)
-            if not (is_finite(value) and value >= 0):
-                raise ControllerError(f"{name} must be a number >= 0, not {value!r}")
 
 
 @dataclass

@@ -90,6 +90,7 @@ import numpy as np
 from ccb import nullspace_kernel as _kernel
 from ccb.errors import ControllerError
 from ccb.nullspace_kernel import _TINY, COMMAND_RCOND, RANK_RCOND
+from ccb.settings import DEFAULT_FORMULA, FORMULAS
 
 DEFAULT_DAMPING = 0.05
 """λ_max, the damping at an exact singularity. # [task units per rad]"""
@@ -97,8 +98,6 @@ DEFAULT_THRESHOLD = 0.1
 """ε, the singular value below which damping starts. # [task units per rad]"""
 DEFAULT_MARGIN = 1e-3
 """Distance kept from each position limit. # [rad] (or [m] for prismatic joints)"""
-FORMULAS = ("projection", "task_priority")
-DEFAULT_FORMULA = "task_priority"  # what every composition in ccb runs (ComposerSettings)
 
 
 @dataclass(frozen=True, slots=True, eq=False)

@@ -23,7 +23,6 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, PortSwitch
 
 from ccb.basis import default_basis
-from ccb.composer import ComposerSettings
 from ccb.composition import Composition
 from ccb.diagrams.scenario import Scenario
 from ccb.diagrams.station import StationDiagram, build_station
@@ -33,7 +32,7 @@ from ccb.pddl import plan as pddl_plan
 from ccb.systems.composition import NullspaceComposition, add_composition
 from ccb.systems.events import EventMatch
 from ccb.systems.kinematics import ArmKinematics
-from ccb.systems.supervisor import JOINT, POSE, Supervisor, SupervisorSettings, move_controllers
+from ccb.systems.supervisor import JOINT, POSE, Supervisor, move_controllers
 
 
 class AssemblyDiagram(StationDiagram):
@@ -50,14 +49,14 @@ def build_assembly_diagram(
     plan,
     ranked: dict,
     basis=None,
-    settings: SupervisorSettings | None = None,
     meshcat=None,
     selector=None,
 ) -> AssemblyDiagram:
     """The assembly of `plan` with `ranked[action]` = [(composition, p̂), ...] best first;
-    with an online `selector` (`OnlineSelector`), every composition of `ranked` gets a slot."""
+    with an online `selector` (`OnlineSelector`), every composition of `ranked` gets a slot.
+    The compositions run by `scenario.composer`, the supervisor by `scenario.supervisor`."""
     basis = basis or default_basis()
-    settings = settings or SupervisorSettings()
+    settings = scenario.supervisor
     builder = DiagramBuilder()
     station = builder.AddSystem(build_station(scenario, meshcat))
     arm = settings.arm
@@ -84,10 +83,11 @@ def build_assembly_diagram(
             settings,
             switch_indices=[port.get_index() for port in switch_ports],
             selector=selector,
+            period=scenario.composer.period,
         )  # fmt: skip
     )
     arm_state = station.GetOutputPort(f"{arm}_arm_state")
-    composer_settings = ComposerSettings(period=settings.period)
+    composer_settings = scenario.composer
     systems = {}
     for composition, i in slots.items():
         added = add_composition(
@@ -255,7 +255,6 @@ def run_trial(
     scenario: Scenario,
     estimates: dict,
     basis=None,
-    settings: SupervisorSettings | None = None,
     record=None,
     max_sim_s: float = 400.0,
     faults=(),
@@ -285,7 +284,7 @@ def run_trial(
     else:
         raise ExecutionError(f"unknown selection method {method!r}; use estimates or online")
     meshcat = start_meshcat() if record else None
-    diagram = build_assembly_diagram(scenario, plan, ranked, basis, settings, meshcat, selector)
+    diagram = build_assembly_diagram(scenario, plan, ranked, basis, meshcat, selector)
     context = diagram.CreateDefaultContext()
     simulator = Simulator(diagram, context)
     visualizer = find_visualizer(diagram)
@@ -293,7 +292,7 @@ def run_trial(
         visualizer.StartRecording(False)
     simulator.Initialize()
     supervisor, welds = diagram.supervisor, diagram.station.welds
-    period = supervisor.settings.period
+    period = supervisor.period
     sup_context = supervisor.GetMyContextFromRoot(context)
     requested_port = supervisor.GetOutputPort("welds")
     active: frozenset = frozenset()

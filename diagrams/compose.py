@@ -25,7 +25,6 @@ from pydrake.systems.framework import DiagramBuilder, EventStatus
 from pydrake.systems.primitives import ConstantVectorSource
 
 from ccb.checks import is_finite, is_integer
-from ccb.composer import ComposerSettings
 from ccb.composition import Composition
 from ccb.controllers import (
     Controller,
@@ -98,10 +97,10 @@ def build_compose_diagram(
     composition: Composition,
     controllers: Mapping[str, Controller],
     side: str = "right",
-    settings: ComposerSettings | None = None,
     meshcat=None,
 ) -> ComposeDiagram:
-    """The station of `scenario` with `composition` of `controllers` driving the `side` arm.
+    """The station of `scenario` with `composition` of `controllers` driving the `side` arm,
+    run by `scenario.composer`.
 
     The other arm holds Baxter's neutral pose and both grippers stay open.
     """
@@ -111,8 +110,6 @@ def build_compose_diagram(
         isinstance(c, Controller) for c in controllers.values()
     ):
         raise ControllerError("build_compose_diagram's controllers map names to Controllers")
-    if settings is not None and not isinstance(settings, ComposerSettings):
-        raise ControllerError(f"settings must be ComposerSettings, not {settings!r}")
     missing = [n for n in composition.priority if n not in controllers]
     if missing:
         raise ControllerError(f"no controller named {', '.join(map(repr, missing))}")
@@ -121,7 +118,7 @@ def build_compose_diagram(
     kinematics = ArmKinematics(side)
     arm_state = station.GetOutputPort(f"{side}_arm_state")
     added = add_composition(
-        builder, composition, controllers, kinematics, arm_state, settings=settings,
+        builder, composition, controllers, kinematics, arm_state, settings=scenario.composer,
         plant_time_step=scenario.plant_config.time_step,
     )  # fmt: skip
     added.export(builder)

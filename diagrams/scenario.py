@@ -15,16 +15,12 @@ from pydrake.common.yaml import yaml_load_typed
 from pydrake.multibody.plant import MultibodyPlantConfig
 
 from ccb.checks import is_integer, is_real
-from ccb.errors import ModelError, ScenarioError
+from ccb.errors import ControllerError, ModelError, ScenarioError
 from ccb.io import MAX_YAML_BYTES, load_yaml
+from ccb.models.baxter import ARM_KD, ARM_KP
 from ccb.models.furniture import furniture_names
+from ccb.settings import MAX_STEPS_PER_UPDATE, ComposerSettings, SupervisorSettings
 
-# [s] the controllers' update period, `ccb.composer.DEFAULT_PERIOD` (not imported: that
-# module compiles its kernels on import). A plant step is at most one period, and at least
-# 1/MAX_STEPS_PER_UPDATE of it, so that a tiny time step cannot make a run endless.
-CONTROLLER_PERIOD = 0.05
-MAX_STEPS_PER_UPDATE = 1000
-MIN_TIME_STEP = CONTROLLER_PERIOD / MAX_STEPS_PER_UPDATE  # [s]
 MAX_DISTANCE = 10.0  # [m] of any position or length from Baxter's base: the station's size
 MAX_YAW = 4 * math.pi  # [rad] of a yaw bound
 MAX_TRIES = 10_000  # placement draws per part: the worst case is a few seconds per restart
@@ -66,18 +62,21 @@ class Scenario:
     # Directories searched for pieces after the shipped ones (the CLI's --furniture-path).
     furniture_path: list[str] = dc.field(default_factory=list)
     plant_config: MultibodyPlantConfig = dc.field(default_factory=_default_plant_config)
-    arm_kp: float = 400.0  # [N m / rad] implicit PD stiffness of every arm joint
-    arm_kd: float = 40.0  # [N m s / rad]
+    arm_kp: float = ARM_KP  # [N m / rad] implicit PD stiffness of every arm joint
+    arm_kd: float = ARM_KD  # [N m s / rad]
     gripper_kp: float = 200.0  # [N / m]
     gripper_kd: float = 10.0  # [N s / m]
     work_table_height: float = 0.76  # [m] of the table's upper surface above the floor
     work_table_x: float = 0.66  # [m] of the table's centre in front of Baxter
     placement: Placement = dc.field(default_factory=Placement)
+    composer: ComposerSettings = dc.field(default_factory=ComposerSettings)  # every composition
+    supervisor: SupervisorSettings = dc.field(default_factory=SupervisorSettings)
 
     def validate(self) -> "Scenario":
         """Raise ScenarioError on the first field of the wrong type or out of range; returns
         self. Every number must be finite; lengths are within MAX_DISTANCE, yaws within
-        MAX_YAW, the plant step in [MIN_TIME_STEP, CONTROLLER_PERIOD]."""
+        MAX_YAW, the plant step within one controller period and at least
+        1/MAX_STEPS_PER_UPDATE of it; the composer and supervisor settings as they check."""
         path = self.furniture_path
         if not isinstance(path, list | tuple) or not all(
             isinstance(d, str | os.PathLike) for d in path
@@ -96,6 +95,14 @@ class Scenario:
             raise ScenarioError(f"the seed must be a non-negative integer, not {_show(seed)}")
         if seed > MAX_SEED:
             raise ScenarioError("the seed must be below 2**64")
+        for name, cls in (("composer", ComposerSettings), ("supervisor", SupervisorSettings)):
+            settings = getattr(self, name)
+            if not isinstance(settings, cls):
+                raise ScenarioError(f"{name} must be a {cls.__name__}, not {_show(settings)}")
+            try:
+                settings.validate()
+            except ControllerError as e:
+                raise ScenarioError(f"the scenario's {name} settings: {e}") from None
         self._validate_plant_config()
         for name in ("arm_kp", "arm_kd", "gripper_kp", "gripper_kd"):
             _number(getattr(self, name), name, low=0.0, open_low=True)
@@ -132,9 +139,10 @@ class Scenario:
         dt = config.time_step
         if not (math.isfinite(dt) and dt > 0):
             raise ScenarioError(f"the plant time step must be positive, not {dt!r}")
-        if not MIN_TIME_STEP <= dt <= CONTROLLER_PERIOD:
+        period = self.composer.period
+        if not period / MAX_STEPS_PER_UPDATE <= dt <= period:
             raise ScenarioError(
-                f"the plant time step must be in [{MIN_TIME_STEP:g}, {CONTROLLER_PERIOD:g}] s "
+                f"the plant time step must be in [{period / MAX_STEPS_PER_UPDATE:g}, {period:g}] s "
                 f"(one to {MAX_STEPS_PER_UPDATE} plant steps per controller update), not {dt!r}"
             )
         if config.discrete_contact_approximation != "sap":

@@ -19,6 +19,7 @@ import math
 import os
 import time
 from collections.abc import Callable, Iterable
+from dataclasses import replace
 from pathlib import Path
 
 from tqdm import tqdm
@@ -41,7 +42,7 @@ def run_trials(
     *,
     estimates_paths: Iterable[str | os.PathLike] = (),
     method: str = "estimates",
-    retry: str = "same",
+    retry: str | None = None,
     record: str | os.PathLike | None = None,
     results: Path | None = None,
     resume: bool = False,
@@ -51,12 +52,15 @@ def run_trials(
     bump: float = 0.0,
     furniture_path: Iterable[str | os.PathLike] = (),
     basis: CausalControlBasis | None = None,
+    scenario: str | os.PathLike | None = None,
 ) -> dict:
     """Run `trials` assemblies of `furniture`, trial k with scenario seed `seed + k`.
 
     Returns {"furniture", "trials": [run_trial rows, by seed], "summary": summarize(...)}.
     `furniture` names a piece on `furniture_path` (`ccb.models.furniture.furniture_dirs`);
-    `basis` plans, selects and executes (None: the shipped one).
+    `basis` plans, selects and executes (None: the shipped one). `scenario`: a scenario
+    YAML file every trial is built from (None: the defaults), its furniture and seed set
+    per trial; `retry` (None: the scenario's supervisor's) overrides its supervisor's.
     `estimates_paths`: estimate tables (else the shipped ones), checked against the basis.
     `method`: "estimates" selects each connect action's composition by a lookup in them;
     "online" by walkouts of every composition from the current state, at each connect
@@ -72,7 +76,6 @@ def run_trials(
     from ccb.diagrams.assembly import run_trial, summarize
     from ccb.diagrams.scenario import load_scenario
     from ccb.models.furniture import check_actions, load_furniture
-    from ccb.systems.supervisor import SupervisorSettings
 
     _check_int("trials", trials, 1)
     if trials > MAX_TRIALS:
@@ -80,7 +83,7 @@ def run_trials(
     _check_int("seed", seed, 0)
     if method not in METHODS:
         raise ExecutionError(f"unknown method {method!r}; choose one of: {', '.join(METHODS)}")
-    if retry not in RETRIES:
+    if retry is not None and retry not in RETRIES:
         raise ExecutionError(f"unknown retry {retry!r}; choose one of: {', '.join(RETRIES)}")
     if resume and results is None:
         raise ExecutionError("resuming needs a results file to resume from")
@@ -88,6 +91,8 @@ def run_trials(
         raise ExecutionError(f"the bump must be a non-negative angle in rad, not {bump!r}")
     furniture_path = [str(d) for d in furniture_path]  # a Scenario's field, typed for YAML
     spec = load_furniture(furniture, furniture_path)  # ModelError naming it if unknown
+    base = load_scenario(scenario, furniture=spec.name, furniture_path=furniture_path)
+    retry = base.supervisor.retry if retry is None else retry
     if basis is not None and not isinstance(basis, CausalControlBasis):
         raise ExecutionError(f"the basis must be a CausalControlBasis or None, not {basis!r}")
     basis = basis or default_basis()
@@ -95,7 +100,7 @@ def run_trials(
     plan = pddl_plan(spec, basis=basis)
     actions = sorted({c.action for c in spec.connections})
     estimates = _selection(method, basis, actions, estimates_paths)
-    settings = SupervisorSettings(retry=retry)
+    base.supervisor = replace(base.supervisor, retry=retry)
 
     header = {
         "results": RESULTS_FORMAT,
@@ -107,6 +112,7 @@ def run_trials(
         "retry": retry,
         "bump": bump,
         "basis_hash": basis.hash,
+        "scenario": _scenario_record(base),
         "estimates": {a: _fingerprint(estimates[a]) for a in actions} if estimates else None,
     }
     seeds = [seed + k for k in range(trials)]
@@ -129,11 +135,10 @@ def run_trials(
         for s in seeds:
             if s in done:
                 continue
-            scenario = load_scenario(furniture=spec.name, furniture_path=furniture_path, seed=s)
             started = time.perf_counter()
             try:
                 row = run_trial(
-                    scenario, estimates, basis, settings,
+                    replace(base, seed=s).validate(), estimates, basis,
                     record=record if s == seed else None, max_sim_s=max_sim_s,
                     faults=_bumps(basis, plan, bump, s), method=method,
                 )  # fmt: skip
@@ -187,6 +192,14 @@ def _selection(method: str, basis, actions: list[str], paths) -> dict | None:
     from ccb.estimates import load_estimates
 
     return load_estimates(basis, actions, paths)
+
+
+def _scenario_record(scenario) -> str:
+    """A short hash of everything a trial's scenario holds but its seed, so that a resume
+    runs the trials it adds from the same scenario."""
+    from pydrake.common.yaml import yaml_dump_typed
+
+    return hashlib.sha256(yaml_dump_typed(replace(scenario, seed=0)).encode()).hexdigest()[:16]
 
 
 def _fingerprint(table) -> str:

@@ -79,7 +79,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus
 
 from ccb.checks import is_finite, is_real
-from ccb.composer import CompiledUpdate, Composer, ComposerSettings, Progress
+from ccb.composer import CompiledUpdate, Composer, Progress
 from ccb.composition import Composition
 from ccb.controllers import (
     Controller,
@@ -94,6 +94,8 @@ from ccb.errors import CcbError, ControllerError, ModelError
 from ccb.estimates import WalkoutResult, walkout_seed
 from ccb.estimators import DEFAULT_READY_NOISE, non_negative_int
 from ccb.models.baxter import (
+    ARM_KD,
+    ARM_KP,
     FINGER_OPEN,
     NEUTRAL_ARM_Q,
     SIDES,
@@ -111,6 +113,7 @@ from ccb.models.furniture import (
     part_sdf,
     site_in_gripper,
 )
+from ccb.settings import MAX_STEPS_PER_UPDATE, ComposerSettings
 from ccb.stats import Outcome
 from ccb.systems.composition import add_composition
 from ccb.systems.controllers import ControllerSystem
@@ -119,7 +122,6 @@ from ccb.systems.kinematics import ArmKinematics
 FIDELITIES = ("dynamic", "kinematic")
 STARTS = ("uniform", "ready")
 TARGET_ANCHOR = "target_anchor"  # the world frame the target is welded to
-MAX_STEPS_PER_UPDATE = 1000  # plant steps: a 1e-9 s step would never finish a walkout
 READY_TRIES = 3  # ready starts drawn near one goal before another goal is drawn
 
 WALKOUT_FAULTS = (CcbError, RuntimeError, FloatingPointError, OverflowError, np.linalg.LinAlgError)
@@ -168,8 +170,8 @@ class WalkoutConfig:
     time_step: float = 0.05  # [s] walkout plant step: one per controller update (module note)
     settings: ComposerSettings = field(default_factory=ComposerSettings)
     side: str = "right"
-    arm_kp: float = 400.0  # [N m/rad]
-    arm_kd: float = 40.0  # [N m s/rad]
+    arm_kp: float = ARM_KP  # [N m/rad]
+    arm_kd: float = ARM_KD  # [N m s/rad]
     sample_tries: int = 1000  # rejection-sampling budget for one collision-free configuration
     starts: str = "uniform"  # the start distribution: "uniform" (the paper's) or "ready"
     ready_distance: tuple[float, float] = (0.05, 0.07)  # [m] site above its goal, along z

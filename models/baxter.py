@@ -31,6 +31,9 @@ from ccb.errors import ModelError
 
 ARM_JOINT_SUFFIXES = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
 SIDES = ("right", "left")
+# The implicit PD gains of every arm joint, in the station and in the walkouts alike.
+ARM_KP = 400.0  # [N m / rad]
+ARM_KD = 40.0  # [N m s / rad]
 # Baxter's neutral pose [rad] (Rethink's "untuck" pose), per arm in s0..w2 order.
 NEUTRAL_ARM_Q = (0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0)
 # Finger joint travel [m]: 0 is closed, FINGER_OPEN is fully open.

@@ -57,10 +57,11 @@ from pydrake.systems.framework import (
 )
 
 from ccb.checks import is_finite
-from ccb.composer import CompiledUpdate, Composer, ComposerSettings, Progress
+from ccb.composer import CompiledUpdate, Composer, Progress
 from ccb.composition import MAX_CONTROLLERS, Composition
 from ccb.controllers import Controller, FrameGoal, TaskStep
 from ccb.errors import ControllerError
+from ccb.settings import ComposerSettings
 from ccb.systems.controllers import ControllerSystem
 from ccb.systems.kinematics import ArmKinematics
 

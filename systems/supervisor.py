@@ -50,8 +50,9 @@ from ccb.checks import is_finite
 from ccb.composition import Composition
 from ccb.controllers import FrameGoal, JointController, controllers_from_basis
 from ccb.errors import ControllerError
-from ccb.models.baxter import FINGER_OPEN, SIDES, arm_joint_names
+from ccb.models.baxter import FINGER_OPEN, arm_joint_names
 from ccb.models.furniture import site_in_gripper
+from ccb.settings import CONTROLLER_PERIOD, SupervisorSettings
 from ccb.systems.composition import STATUS_FIELDS, CompositionStatus, composition_status
 from ccb.systems.events import ConnectRecord, Event, EventKind
 from ccb.systems.steps import HANDLERS, JOINT, POSE, RETREAT, Outcome
@@ -67,66 +68,6 @@ def move_controllers(basis, names) -> dict:
     out = {"joint": JointController()} if "joint" in names else {}
     out.update(controllers_from_basis(basis, [n for n in names if n != "joint"]))
     return out
-
-
-@dataclass(frozen=True)
-class SupervisorSettings:
-    """The arm, time-outs [s], offsets [m], angles [rad] and retry bounds of the supervisor."""
-
-    arm: str = "right"  # Baxter's arm that assembles; the other holds still
-    pick_up: str = "pick-up"  # the action that grasps a part: recoveries start it again
-    period: float = 0.05  # [s] update period, that of the compositions
-    move_timeout: float = 8.0  # [s] a move that has not converged by then is over
-    compose_updates: int = 300  # T of the compose step
-    gripper_time: float = 0.4  # [s] for the fingers to open or close; also the retreat's
-    pre_grasp: float = 0.10  # [m] back-off along the gripper's approach axis
-    lift: float = 0.15  # [m] post-grasp lift, world up, at least
-    ready: float = 0.06  # [m] the held part's site above its target site
-    transit: float = 0.10  # [m] moves arrive from this much higher, at least
-    clearance: float = 0.05  # [m] a carried part's bottom above the tallest standing part
-    approach_steps: int = 4  # IK waypoints from the pre-grasp down to the grasp
-    # [rad] the largest joint change from one approach waypoint to the next that is still one
-    # IK branch: a swing between branches swept a table leg over.
-    branch_jump: float = 0.5
-    retreat: float = 0.10  # [m] after releasing a connected part
-    grasp_tolerance: float = 0.01  # [m] gripper frame to grasp frame, to close on the part
-    # [m] gripper frame to a held part's grasp frame beyond which the part has left the hand:
-    # well above a weld's sag (millimetres), well below a drop.
-    in_hand: float = 0.03
-    # [m] a carried part first rises straight up only from more than this below `carry_z`,
-    # so that a gripper already at carrying height does not rise again for nothing.
-    carry_slack: float = 0.01
-    max_connect_attempts: int = 3
-    max_pickups: int = 3  # per part: the first pick-up and the recoveries
-    retry: str = "same"  # after a failed connect: "same" composition or "next" best
-
-    def __post_init__(self):
-        """Raise ControllerError on the first setting of the wrong type or out of range:
-        the arm one of Baxter's sides, the pick-up a name, times [s], the grasp and in-hand
-        tolerances [m] and the branch jump [rad] positive, distances [m] >= 0, counts
-        positive integers, retry "same" or "next"."""
-        if self.arm not in SIDES:
-            raise ControllerError(f"the supervisor's arm is one of {SIDES}, not {self.arm!r}")
-        if not (isinstance(self.pick_up, str) and self.pick_up):
-            raise ControllerError(f"the supervisor's pick_up names an action, not {self.pick_up!r}")
-        for name in (
-            "period", "move_timeout", "gripper_time", "grasp_tolerance", "in_hand", "branch_jump",
-        ):  # fmt: skip
-            if not (is_finite(value := getattr(self, name)) and value > 0):
-                raise ControllerError(f"the supervisor's {name} must be positive, not {value!r}")
-        for name in (
-            "pre_grasp", "lift", "ready", "transit", "clearance", "retreat", "carry_slack",
-        ):  # fmt: skip
-            if not (is_finite(value := getattr(self, name)) and value >= 0):
-                raise ControllerError(f"the supervisor's {name} must be >= 0 m, not {value!r}")
-        for name in ("compose_updates", "approach_steps", "max_connect_attempts", "max_pickups"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ControllerError(
-                    f"the supervisor's {name} must be a positive integer, not {value!r}"
-                )
-        if self.retry not in ("same", "next"):
-            raise ControllerError(f"unknown retry {self.retry!r}; choose same or next")
 
 
 class Mode(Enum):
@@ -192,7 +133,7 @@ class Supervisor(LeafSystem):
 
     def __init__(
         self, station, plan, basis, ranked, slots, kinematics, settings=None, switch_indices=None,
-        selector=None,
+        selector=None, period: float = CONTROLLER_PERIOD,
     ):  # fmt: skip
         """`ranked[action]`: the action's compositions best first, with their p̂;
         `slots`: composition -> the index of the NullspaceComposition driving it (0 = pose);
@@ -200,12 +141,15 @@ class Supervisor(LeafSystem):
         `switch_indices[slot]`: the PortSwitch input port that slot's command arrives on;
         `selector(action, q, X_WS)`: online selection at a connect action's first attempt,
         from arm angles q [rad] and the target site's pose X_WS, returning (ranked, seconds)
-        (None: `ranked`, a lookup).
+        (None: `ranked`, a lookup); `period` [s]: the update period, the compositions'.
 
         Each update is one transition; `CalcForcedUnrestrictedUpdate` runs one too."""
         super().__init__()
         self.set_name("supervisor")
-        self.settings = s = settings or SupervisorSettings()
+        self.settings = s = (settings or SupervisorSettings()).validate()
+        if not (is_finite(period) and period > 0):
+            raise ControllerError(f"the supervisor's period must be positive, not {period!r}")
+        self.period = float(period)  # [s]
         if kinematics.side != s.arm:
             raise ControllerError(
                 f"the supervisor drives the {s.arm} arm, not the {kinematics.side} arm's kinematics"
@@ -240,7 +184,7 @@ class Supervisor(LeafSystem):
         ]
         self._state = self.DeclareAbstractState(AbstractValue.Make(SupervisorState()))
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
-        self.DeclarePeriodicUnrestrictedUpdateEvent(s.period, 0.0, self._update)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self.period, 0.0, self._update)
         self.DeclareForcedUnrestrictedUpdateEvent(self._update)
         st = {self.abstract_state_ticket(self._state)}
         for composition, i in slots.items():

@@ -21,7 +21,7 @@ from pydrake.math import RigidTransform
 
 from ccb import controllers as C
 from ccb.basis import CausalControlBasis, ControllerSpec, default_basis
-from ccb.composer import CompiledUpdate, Composer, ComposerSettings, Progress
+from ccb.composer import CompiledUpdate, Composer, Progress
 from ccb.composition import Composition
 from ccb.controllers import (
     FrameGoal,
@@ -39,11 +39,11 @@ from ccb.diagrams.station import build_station, hold_inputs, sample_placement
 from ccb.diagrams.walkout import WalkoutConfig, WalkoutWorker
 from ccb.errors import BasisError, ControllerError, ExecutionError, ModelError, ScenarioError
 from ccb.models.furniture import load_furniture
+from ccb.settings import ComposerSettings, SupervisorSettings
 from ccb.stats import Outcome
 from ccb.systems.composition import NullspaceComposition
 from ccb.systems.controllers import ControllerSystem
 from ccb.systems.kinematics import ArmKinematics
-from ccb.systems.supervisor import SupervisorSettings
 
 KIN = ArmKinematics("right")
 GRASP = RigidTransform([0.0, 0.0, 0.1])

@@ -8,7 +8,6 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.analysis import Simulator
 
 from ccb.basis import default_basis
-from ccb.composer import ComposerSettings
 from ccb.composition import Composition
 from ccb.controllers import (
     FrameGoal,
@@ -27,6 +26,7 @@ from ccb.diagrams.walkout import WalkoutConfig, WalkoutWorker
 from ccb.errors import ControllerError
 from ccb.models.furniture import site_in_gripper
 from ccb.nullspace import compose, nullspace_projector, pointwise_prediction
+from ccb.settings import ComposerSettings
 from ccb.stats import Outcome
 from ccb.systems.kinematics import ArmKinematics
 
@@ -142,7 +142,7 @@ def test_screw_moves_only_the_wrist_roll_joint():
     # Without the composer's joint-centring task, which moves the redundant joints.
     comp, settings = Composition.parse("screw"), ComposerSettings(centering=0.0)
     d = C.build_compose_diagram(
-        Scenario(seed=0), comp, {"screw": ScrewController()}, settings=settings
+        Scenario(seed=0, composer=settings), comp, {"screw": ScrewController()}
     )
     context = d.CreateDefaultContext()
     q_start = C.sample_start(d, context, np.random.default_rng(5), "column")

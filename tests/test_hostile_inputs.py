@@ -22,7 +22,6 @@ from pathlib import Path
 import pytest
 from pydrake.multibody.plant import MultibodyPlantConfig
 
-from ccb.diagrams import scenario as scenario_module
 from ccb.diagrams.scenario import Placement, Scenario, load_scenario
 from ccb.errors import MAX_MESSAGE, ModelError, PlanningError, ScenarioError
 from ccb.models import baxter
@@ -216,12 +215,15 @@ def test_an_unknown_override_is_refused_not_ignored():
 
 
 def test_the_time_step_bounds_follow_the_controller_period():
-    from ccb.composer import DEFAULT_PERIOD
+    from ccb.settings import CONTROLLER_PERIOD, ComposerSettings
 
-    assert scenario_module.CONTROLLER_PERIOD == DEFAULT_PERIOD
-    Scenario(plant_config=sap(time_step=DEFAULT_PERIOD)).validate()
-    Scenario(plant_config=sap(time_step=DEFAULT_PERIOD / 1000)).validate()
+    Scenario(plant_config=sap(time_step=CONTROLLER_PERIOD)).validate()
+    Scenario(plant_config=sap(time_step=CONTROLLER_PERIOD / 1000)).validate()
     assert load_scenario(data='plant_config: {time_step: "0.01"}').plant_config.time_step == 0.01
+    slow = ComposerSettings(period=0.1)  # the scenario's own period bounds its plant step
+    Scenario(composer=slow, plant_config=sap(time_step=0.1)).validate()
+    with pytest.raises(ScenarioError, match=r"time step must be in \[5e-05, 0.05\] s"):
+        Scenario(plant_config=sap(time_step=0.1)).validate()
 
 
 @pytest.mark.parametrize(

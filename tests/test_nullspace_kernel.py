@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ccb import nullspace_kernel as kernel
-from ccb.composer import Composer, ComposerSettings, Progress
+from ccb.composer import Composer, Progress
 from ccb.controllers import TaskStep
 from ccb.nullspace import (
     FORMULAS,
@@ -17,6 +17,7 @@ from ccb.nullspace import (
     nullspace_projector,
     step_bounds,
 )
+from ccb.settings import ComposerSettings
 
 N = 7
 

@@ -10,7 +10,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from ccb.composer import Composer, ComposerSettings, Progress
+from ccb.composer import Composer, Progress
 from ccb.composition import Composition
 from ccb.controllers import (
     FrameGoal,
@@ -21,6 +21,7 @@ from ccb.controllers import (
     TaskStep,
 )
 from ccb.nullspace import DEFAULT_DAMPING, DEFAULT_THRESHOLD, compose, damped_pinv, step_bounds
+from ccb.settings import ComposerSettings
 from ccb.systems.composition import NullspaceComposition
 from ccb.systems.controllers import ControllerSystem
 from ccb.systems.kinematics import ArmKinematics

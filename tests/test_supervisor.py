@@ -21,6 +21,7 @@ from ccb.diagrams.station import ConnectionWeld, GraspWeld, Welds, build_station
 from ccb.errors import ControllerError, ExecutionError, ModelError
 from ccb.models.baxter import FINGER_OPEN, NEUTRAL_ARM_Q, arm_joint_names, finger_opening_for
 from ccb.pddl import Action, Plan
+from ccb.settings import CONTROLLER_PERIOD, SupervisorSettings
 from ccb.systems.composition import STATUS_FIELDS, composition_status
 from ccb.systems.events import Event, EventKind, EventMatch
 from ccb.systems.kinematics import ArmKinematics
@@ -29,14 +30,13 @@ from ccb.systems.supervisor import (
     POSE,
     Mode,
     Supervisor,
-    SupervisorSettings,
     SupervisorState,
 )
 
 PICK_UP = Action("pick-up", ("column",))
 INSERT = Action("insert", ("column", "base"))
 PLAN = Plan((PICK_UP, INSERT, Action("pick-up", ("seat",))), 0.0)
-PERIOD = SupervisorSettings().period  # [s]
+PERIOD = CONTROLLER_PERIOD  # [s]
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,118 @@
+"""The settings a scenario nests (`ccb.diagrams.scenario.Scenario`): how compositions run
+and how the supervisor executes a plan. Plain dataclasses, Drake-free and cheap to import,
+each checked on construction and by `validate` (a YAML load sets fields one by one)."""
+
+import numbers
+from dataclasses import dataclass
+
+from ccb.checks import is_finite
+from ccb.errors import ControllerError
+from ccb.models.baxter import SIDES
+
+CONTROLLER_PERIOD = 0.05  # [s] every composition's update period (20 Hz), and the supervisor's
+# Plant steps per controller update at most: a plant step is at most one period and at least
+# 1/MAX_STEPS_PER_UPDATE of it, so that a tiny time step cannot make a run endless.
+MAX_STEPS_PER_UPDATE = 1000
+FORMULAS = ("projection", "task_priority")
+DEFAULT_FORMULA = "task_priority"  # what every composition in ccb runs
+
+
+@dataclass(unsafe_hash=True)
+class ComposerSettings:
+    """How a composition turns controller steps into a joint step. A value: hashed by its
+    fields (walkout configs are cache keys), so copy it with `dataclasses.replace` rather
+    than change it once in use."""
+
+    period: float = CONTROLLER_PERIOD  # [s] between updates
+    formula: str = DEFAULT_FORMULA  # or "projection", the paper's plain form
+    window: int = 20  # [updates] without progress before bad progress
+    progress: float = 0.01  # fraction of φ_a that counts as progress
+    min_step: float = 1e-7  # [rad] an applied step shorter than this is no step
+    margin: float = 0.01  # [rad] kept from each position limit
+    centering: float = 0.05  # gain of the joint-centring task; 0 turns it off
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> "ComposerSettings":
+        """Raise ControllerError on the first setting of the wrong type or out of range;
+        returns self."""
+        if not (is_finite(self.period) and self.period > 0):
+            raise ControllerError(f"the update period must be positive, not {self.period!r}")
+        if not (isinstance(self.formula, str) and self.formula in FORMULAS):
+            raise ControllerError(
+                f"unknown formula {self.formula!r}; use one of {', '.join(FORMULAS)}"
+            )
+        window = self.window
+        if isinstance(window, bool) or not isinstance(window, numbers.Integral) or window < 1:
+            raise ControllerError(f"the window must be a positive integer, not {window!r}")
+        if not (is_finite(self.progress) and 0 <= self.progress < 1):
+            raise ControllerError(f"progress must be a fraction in [0, 1), not {self.progress!r}")
+        for name in ("min_step", "margin", "centering"):
+            value = getattr(self, name)
+            if not (is_finite(value) and value >= 0):
+                raise ControllerError(f"{name} must be a number >= 0, not {value!r}")
+        return self
+
+
+@dataclass
+class SupervisorSettings:
+    """The arm, time-outs [s], offsets [m], angles [rad] and retry bounds of the supervisor."""
+
+    arm: str = "right"  # Baxter's arm that assembles; the other holds still
+    pick_up: str = "pick-up"  # the action that grasps a part: recoveries start it again
+    move_timeout: float = 8.0  # [s] a move that has not converged by then is over
+    compose_updates: int = 300  # T of the compose step
+    gripper_time: float = 0.4  # [s] for the fingers to open or close; also the retreat's
+    pre_grasp: float = 0.10  # [m] back-off along the gripper's approach axis
+    lift: float = 0.15  # [m] post-grasp lift, world up, at least
+    ready: float = 0.06  # [m] the held part's site above its target site
+    transit: float = 0.10  # [m] moves arrive from this much higher, at least
+    clearance: float = 0.05  # [m] a carried part's bottom above the tallest standing part
+    approach_steps: int = 4  # IK waypoints from the pre-grasp down to the grasp
+    # [rad] the largest joint change from one approach waypoint to the next that is still one
+    # IK branch: a swing between branches swept a table leg over.
+    branch_jump: float = 0.5
+    retreat: float = 0.10  # [m] after releasing a connected part
+    grasp_tolerance: float = 0.01  # [m] gripper frame to grasp frame, to close on the part
+    # [m] gripper frame to a held part's grasp frame beyond which the part has left the hand:
+    # well above a weld's sag (millimetres), well below a drop.
+    in_hand: float = 0.03
+    # [m] a carried part first rises straight up only from more than this below `carry_z`,
+    # so that a gripper already at carrying height does not rise again for nothing.
+    carry_slack: float = 0.01
+    max_connect_attempts: int = 3
+    max_pickups: int = 3  # per part: the first pick-up and the recoveries
+    retry: str = "same"  # after a failed connect: "same" composition or "next" best
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> "SupervisorSettings":
+        """Returns self, or raises ControllerError on the first setting of the wrong type or
+        out of range: the arm one of Baxter's sides, the pick-up a name, times [s], the
+        grasp and in-hand tolerances [m] and the branch jump [rad] positive, distances [m]
+        >= 0, counts positive integers, retry "same" or "next"."""
+        if self.arm not in SIDES:
+            raise ControllerError(f"the supervisor's arm is one of {SIDES}, not {self.arm!r}")
+        if not (isinstance(self.pick_up, str) and self.pick_up):
+            raise ControllerError(f"the supervisor's pick_up names an action, not {self.pick_up!r}")
+        for name in (
+            "move_timeout", "gripper_time", "grasp_tolerance", "in_hand", "branch_jump",
+        ):  # fmt: skip
+            if not (is_finite(value := getattr(self, name)) and value > 0):
+                raise ControllerError(f"the supervisor's {name} must be positive, not {value!r}")
+        for name in (
+            "pre_grasp", "lift", "ready", "transit", "clearance", "retreat", "carry_slack",
+        ):  # fmt: skip
+            if not (is_finite(value := getattr(self, name)) and value >= 0):
+                raise ControllerError(f"the supervisor's {name} must be >= 0 m, not {value!r}")
+        for name in ("compose_updates", "approach_steps", "max_connect_attempts", "max_pickups"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ControllerError(
+                    f"the supervisor's {name} must be a positive integer, not {value!r}"
+                )
+        if self.retry not in ("same", "next"):
+            raise ControllerError(f"unknown retry {self.retry!r}; choose same or next")
+        return self
