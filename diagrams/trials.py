@@ -75,7 +75,7 @@ def run_trials(
     """
     from ccb.diagrams.assembly import run_trial, summarize
     from ccb.diagrams.scenario import load_scenario
-    from ccb.models.furniture import check_actions, load_furniture
+    from ccb.models.furniture import load_furniture
 
     _check_int("trials", trials, 1)
     if trials > MAX_TRIALS:
@@ -96,7 +96,6 @@ def run_trials(
     if basis is not None and not isinstance(basis, CausalControlBasis):
         raise ExecutionError(f"the basis must be a CausalControlBasis or None, not {basis!r}")
     basis = basis or default_basis()
-    check_actions(spec, basis.connect_actions)
     plan = pddl_plan(spec, basis=basis)
     actions = sorted({c.action for c in spec.connections})
     estimates = _selection(method, basis, actions, estimates_paths)

@@ -150,7 +150,7 @@ class PartSpec:
 @dataclass(frozen=True)
 class ConnectionSpec:
     """One connect action: the held `part` goes onto `target` by `action`, a connect action
-    of the basis (insert or screw in the shipped one; `check_actions`).
+    of the basis (insert or screw in the shipped one; the planner checks it).
 
     When connected, the frame `part_site` of the part coincides with the frame `target_site` of
     the target (up to one of `angles` about their common z axis).
@@ -402,18 +402,6 @@ def _read_sdf(path: Path, name: str) -> tuple[str, dict[str, set[str]]]:
         m.get("name"): {f.get("name") for f in m.findall("frame")} for m in top.findall("model")
     }
     return text, frames
-
-
-def check_actions(spec: FurnitureSpec, actions: Iterable[str]) -> None:
-    """Raise ModelError unless every connection of `spec` uses one of `actions` (the basis's
-    connect actions)."""
-    known = tuple(actions)
-    for c in spec.connections:
-        if c.action not in known:
-            raise ModelError(
-                f"connection {c.part} -> {c.target} of '{spec.name}' has action '{c.action}', "
-                f"which the basis does not define; it has: {', '.join(known)}"
-            )
 
 
 def site_in_gripper(plant: MultibodyPlant, part: ModelInstanceIndex, site: str) -> RigidTransform:
