@@ -471,6 +471,12 @@ def _check_files(args) -> None:
     inputs = {f"--estimates {p}": p for p in getattr(args, "estimates", [])}
     for flag in ("scenario", "goal_scene", "basis"):
         inputs[f"--{flag.replace('_', '-')}"] = getattr(args, flag, None)
+    if hasattr(args, "furniture_path"):  # no output may overwrite a piece on the path
+        from ccb.models.furniture import furniture_files
+
+        for name, yaml_path in furniture_files(args.furniture_path or ()).items():
+            inputs[f"the piece {name}'s YAML"] = yaml_path
+            inputs[f"the piece {name}'s SDFormat"] = yaml_path.with_suffix(".sdf")
     check_outputs(outputs, CcbError, inputs)
 
 

@@ -163,6 +163,7 @@ class Controller:
         supervisor, the walkouts and `ccb compose` all ask each controller."""
         if self.goal_type != "joint":
             return request.site
+        self._check_joints(len(request.q_start))
         q = request.q_start if request.q_goal is None else request.q_goal
         joints = getattr(self, "joint", None)
         return float(q[joints]) if joints is not None else np.array(q, dtype=float)
@@ -218,16 +219,33 @@ class GoalRequest:
     q_goal: np.ndarray | None = None  # [rad]
 
     def __post_init__(self):
+        """Each array as float, or a ControllerError: the site a FrameGoal, the arm's
+        angles and limits finite vectors of one length."""
         if not isinstance(self.site, FrameGoal):
             raise ControllerError(f"a goal request's site is a FrameGoal, not {self.site!r}")
+        n = None
         for name in ("q_start", "q_lo", "q_hi", "q_goal"):
             value = getattr(self, name)
-            if value is not None:
-                object.__setattr__(self, name, _array(value, f"a goal request's {name}"))
+            if value is None and name == "q_goal":
+                continue
+            q = _array(value, f"a goal request's {name}")
+            if q.ndim != 1 or q.size == 0 or (n is not None and q.size != n):
+                raise ControllerError(
+                    f"a goal request's {name} must be one angle per arm joint [rad], "
+                    f"not of shape {q.shape}"
+                )
+            if not np.all(np.isfinite(q)):
+                raise ControllerError(f"a goal request's {name} must be finite, not {q}")
+            n = q.size
+            object.__setattr__(self, name, q)
 
 
 def goals_for(controllers: Mapping[str, Controller], request: GoalRequest) -> dict:
     """Each controller's goal for `request` (name -> a FrameGoal, or joint angles [rad])."""
+    if not isinstance(controllers, Mapping):
+        raise ControllerError(
+            f"goals_for takes a mapping of names to controllers, not a {type(controllers).__name__}"
+        )
     return {name: c.goal(request) for name, c in controllers.items()}
 
 
@@ -440,6 +458,7 @@ class ScrewController(Controller):
 
     def goal(self, request: GoalRequest) -> float:
         """The wrist angle of `request.q_goal` when known, else `goal_from` the start."""
+        self._check_joints(len(request.q_start))
         if request.q_goal is not None:
             return float(request.q_goal[self.joint])
         j = self.joint

@@ -10,6 +10,7 @@ from ccb.errors import ControllerError
 from ccb.models.baxter import SIDES
 
 CONTROLLER_PERIOD = 0.05  # [s] every composition's update period (20 Hz), and the supervisor's
+MAX_PERIOD = 1.0  # [s] a controller that updates more slowly than this is not reactive
 # Plant steps per controller update at most: a plant step is at most one period and at least
 # 1/MAX_STEPS_PER_UPDATE of it, so that a tiny time step cannot make a run endless.
 MAX_STEPS_PER_UPDATE = 1000
@@ -37,8 +38,10 @@ class ComposerSettings:
     def validate(self) -> "ComposerSettings":
         """Raise ControllerError on the first setting of the wrong type or out of range;
         returns self."""
-        if not (is_finite(self.period) and self.period > 0):
-            raise ControllerError(f"the update period must be positive, not {self.period!r}")
+        if not (is_finite(self.period) and 0 < self.period <= MAX_PERIOD):
+            raise ControllerError(
+                f"the update period must be in (0, {MAX_PERIOD:g}] s, not {self.period!r}"
+            )
         if not (isinstance(self.formula, str) and self.formula in FORMULAS):
             raise ControllerError(
                 f"unknown formula {self.formula!r}; use one of {', '.join(FORMULAS)}"

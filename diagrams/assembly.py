@@ -145,15 +145,19 @@ class OnlineSelector:
     in the walkout plant (`ccb.diagrams.walkout`, dynamic), ranked by Eq. 1's score, then
     fewer updates. A walkout is deterministic given its state, so one per composition is the
     estimate. Its workers (one per held part, their simulators built) are made up front, so
-    the selection time is the walkouts' alone."""
+    the selection time is the walkouts' alone. The walkouts run as the scenario's execution
+    does: its composer settings, arm gains and arm."""
 
-    def __init__(self, furniture, basis, plan, fidelity: str = "dynamic"):
+    def __init__(self, scenario: Scenario, furniture, basis, plan, fidelity: str = "dynamic"):
         from ccb.diagrams.walkout import WalkoutConfig, WalkoutWorker
 
         self._basis, self._workers = basis, {}
         for a in plan.actions:
             if a.name in basis.connect_actions and (a.name, a.args[0]) not in self._workers:
-                config = WalkoutConfig(furniture, a.name, a.args[0], fidelity)
+                config = WalkoutConfig(
+                    furniture, a.name, a.args[0], fidelity, settings=scenario.composer,
+                    side=scenario.supervisor.arm, arm_kp=scenario.arm_kp, arm_kd=scenario.arm_kd,
+                )  # fmt: skip
                 worker = WalkoutWorker(config, basis)
                 for composition in basis.action_space(a.name):
                     worker.prepare(composition)
@@ -274,7 +278,7 @@ def run_trial(
     plan = pddl_plan(spec, basis=basis)
     selector, lookup_s = None, {}
     if method == "online":
-        selector = OnlineSelector(spec, basis, plan)
+        selector = OnlineSelector(scenario, spec, basis, plan)
         ranked = {
             a: [(c, None) for c in basis.action_space(a)]
             for a in sorted({a.name for a in plan.actions} & set(basis.connect_actions))

@@ -540,7 +540,7 @@ def run_estimate(
     The workers receive the piece's spec, not its name."""
     if not isinstance(request, EstimateRequest):
         raise EstimatesError(f"run_estimate takes an EstimateRequest, not {request!r}.")
-    basis = basis or default_basis()
+    basis = default_basis() if basis is None else basis
     space = request.validate(basis, workers)
     r = request
     n, seed, steps, ready_noise = int(r.n), int(r.seed), int(r.steps), float(r.ready_noise)

@@ -103,6 +103,11 @@ class Scenario:
                 settings.validate()
             except ControllerError as e:
                 raise ScenarioError(f"the scenario's {name} settings: {e}") from None
+        if self.supervisor.arm != "right":  # the placement bounds are the right arm's reach
+            raise ScenarioError(
+                f"the station places the parts in the right arm's reach, so the supervisor's "
+                f"arm must be right, not {self.supervisor.arm!r}"
+            )
         self._validate_plant_config()
         for name in ("arm_kp", "arm_kd", "gripper_kp", "gripper_kd"):
             _number(getattr(self, name), name, low=0.0, open_low=True)
@@ -248,9 +253,14 @@ def load_scenario(path: str | Path | None = None, *, data: str | None = None, **
         if not isinstance(data, str):
             raise ScenarioError(f"the scenario YAML must be text, not {type(data).__name__}")
         try:
-            load_yaml(data, _YamlError, "it")  # aliases, duplicate keys, depth, size
+            raw = load_yaml(data, _YamlError, "it")  # aliases, duplicate keys, depth, size
         except _YamlError as e:
             raise ScenarioError(f"the scenario YAML is malformed: {e}") from None
+        if isinstance(raw, dict) and not isinstance(raw.get("furniture_path", []), list):
+            raise ScenarioError(  # yaml_load_typed would read a string as its characters
+                "the scenario's furniture_path must be a list of directories, "
+                f"not {_show(raw['furniture_path'])}"
+            )
         try:
             scenario = yaml_load_typed(schema=Scenario, data=data, defaults=Scenario())
         except Exception as e:  # yaml_load_typed raises RuntimeError/TypeError/yaml errors

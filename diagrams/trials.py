@@ -74,8 +74,7 @@ def run_trials(
     the trials a resume finds), in seed order of completion.
     """
     from ccb.diagrams.assembly import run_trial, summarize
-    from ccb.diagrams.scenario import load_scenario
-    from ccb.models.furniture import load_furniture
+    from ccb.models.furniture import furniture_dirs, load_furniture
 
     _check_int("trials", trials, 1)
     if trials > MAX_TRIALS:
@@ -89,9 +88,9 @@ def run_trials(
         raise ExecutionError("resuming needs a results file to resume from")
     if not (isinstance(bump, int | float) and math.isfinite(bump) and bump >= 0):
         raise ExecutionError(f"the bump must be a non-negative angle in rad, not {bump!r}")
-    furniture_path = [str(d) for d in furniture_path]  # a Scenario's field, typed for YAML
-    spec = load_furniture(furniture, furniture_path)  # ModelError naming it if unknown
-    base = load_scenario(scenario, furniture=spec.name, furniture_path=furniture_path)
+    furniture_path = [str(d) for d in furniture_dirs(furniture_path)[1:]]  # checked, typed
+    base = _base_scenario(scenario, furniture, furniture_path)
+    spec = load_furniture(base.furniture, base.furniture_path)
     retry = base.supervisor.retry if retry is None else retry
     if basis is not None and not isinstance(basis, CausalControlBasis):
         raise ExecutionError(f"the basis must be a CausalControlBasis or None, not {basis!r}")
@@ -191,6 +190,21 @@ def _selection(method: str, basis, actions: list[str], paths) -> dict | None:
     from ccb.estimates import load_estimates
 
     return load_estimates(basis, actions, paths)
+
+
+def _base_scenario(scenario, furniture: str, furniture_path: list[str]):
+    """The scenario every trial is built from: `scenario` (a Scenario, a YAML file or None)
+    with `furniture`, and `furniture_path` in place of its own when one is given."""
+    from ccb.diagrams.scenario import Scenario, load_scenario
+
+    path = furniture_path or None
+    if isinstance(scenario, Scenario):
+        base = replace(scenario, furniture=furniture)
+        base.furniture_path = path or base.furniture_path
+        return base.validate()
+    if scenario is not None and not isinstance(scenario, str | os.PathLike):
+        raise ScenarioError(f"a scenario is a Scenario or a YAML file, not {scenario!r}")
+    return load_scenario(scenario, furniture=furniture, furniture_path=path)
 
 
 def _scenario_record(scenario) -> str:

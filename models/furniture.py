@@ -25,8 +25,10 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import math
 import os
 import re
+import stat
 import xml.etree.ElementTree as ET
 from collections.abc import Iterable
 from dataclasses import asdict, dataclass, field, replace
@@ -37,6 +39,7 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
 
+from ccb.checks import is_real
 from ccb.errors import ModelError
 from ccb.io import load_yaml, read_bounded
 
@@ -51,6 +54,13 @@ WORK_TABLE_HEIGHT = 0.76  # [m] the work table's upper surface above its feet
 _NAME = re.compile(r"[A-Za-z0-9]+(?:_[A-Za-z0-9]+)*")  # no '-', ',' or '__'
 _ACTION = re.compile(r"[a-z][a-z0-9]*(?:[-_][a-z0-9]+)*")  # a basis action, a PDDL name
 _YAML_KEYS = {"name", "parts", "interchangeable", "connections"}
+_PART_KEYS = {"name", "fixed", "footprint_radius", "rest_height", "grip_width"}
+# (key, low, high, default) of a part's lengths [m]: within the station's size.
+_PART_NUMBERS = (
+    ("footprint_radius", 0.0, 2.0, None),
+    ("rest_height", 0.0, 1.0, 0.0),
+    ("grip_width", 0.0, 0.1, 0.0),
+)
 _NUMBER = re.compile(r"-?\d+(?:\.\d+)?")
 _INDEX = re.compile(r"conn_site(0|[1-9]\d*)")
 _SDF_SITE = re.compile(r"(.+?)__((?:-?\d+(?:\.\d+)?(?:_-?\d+(?:\.\d+)?)*)?)__(conn_site\d+)")
@@ -223,33 +233,39 @@ def package_map_dir() -> Path:
     return Path(__file__).resolve().parent
 
 
-def _as_part(raw: dict, furniture: str) -> PartSpec:
-    try:
-        if not isinstance(raw["fixed"], bool):
-            raise ValueError("'fixed' must be true or false")
-        part = PartSpec(
-            name=str(raw["name"]),
-            fixed=raw["fixed"],
-            footprint_radius=float(raw["footprint_radius"]),
-            rest_height=float(raw.get("rest_height", 0.0)),
-            grip_width=float(raw.get("grip_width", 0.0)),
-        )
-    except (KeyError, TypeError, ValueError) as e:
-        raise ModelError(
-            f"furniture '{furniture}' has a malformed part entry {raw!r} ({e})"
-        ) from None
+def _as_part(raw, furniture: str) -> PartSpec:
+    where = f"a part entry of '{furniture}'"
+    if not isinstance(raw, dict):
+        raise ModelError(f"{where} is not a mapping: {str(raw)[:80]!r}")
+    unknown = sorted(set(raw) - _PART_KEYS, key=str)
+    if unknown:
+        raise ModelError(f"{where} has unknown keys: {', '.join(map(str, unknown))}")
+    if "name" not in raw or not isinstance(raw["name"], str):
+        raise ModelError(f"{where} needs a 'name'")
+    where = f"part '{raw['name']}' of '{furniture}'"
+    if not isinstance(raw.get("fixed"), bool):
+        raise ModelError(f"{where} needs 'fixed': true or false")
+    numbers = {}
+    for key, low, high, default in _PART_NUMBERS:
+        value = raw.get(key, default)
+        if value is None or not is_real(value) or not math.isfinite(value):
+            raise ModelError(f"{where} needs a finite number {key} [m], not {value!r}")
+        if not low <= value <= high:
+            raise ModelError(f"{where} needs {key} in [{low:g}, {high:g}] m, not {value!r}")
+        numbers[key] = float(value)
+    part = PartSpec(name=raw["name"], fixed=raw["fixed"], **numbers)
     if part.footprint_radius <= 0:
-        raise ModelError(f"part '{part.name}' of '{furniture}' needs a positive footprint_radius")
+        raise ModelError(f"{where} needs a positive footprint_radius")
     if not part.fixed and not 0.0065 <= part.grip_width <= 0.048:
-        raise ModelError(
-            f"part '{part.name}' of '{furniture}' needs a grip_width within the finger gap, "
-            "6.5 to 48 mm"
-        )
+        raise ModelError(f"{where} needs a grip_width within the finger gap, 6.5 to 48 mm")
     return part
 
 
-def _as_connection(raw: dict, spec_parts: dict[str, PartSpec], furniture: str) -> ConnectionSpec:
+def _as_connection(raw, spec_parts: dict[str, PartSpec], furniture: str) -> ConnectionSpec:
     keys = ("part", "target", "action", "part_site", "target_site")
+    if isinstance(raw, dict) and (unknown := sorted(set(raw) - set(keys), key=str)):
+        keys_text = ", ".join(map(str, unknown))
+        raise ModelError(f"a connection of '{furniture}' has unknown keys: {keys_text}")
     try:
         c = ConnectionSpec(**{k: str(raw[k]) for k in keys})
     except (KeyError, TypeError) as e:
@@ -302,8 +318,8 @@ def furniture_files(path: Iterable[str | os.PathLike] = ()) -> dict[str, Path]:
     found: dict[str, Path] = {}
     for directory in furniture_dirs(path):
         for yaml_path in sorted(directory.glob("*.yaml")):
-            name = yaml_path.stem
-            if not yaml_path.with_suffix(".sdf").is_file() or not _NAME.fullmatch(name):
+            name = yaml_path.stem  # a broken link or a directory is named when it is loaded
+            if not os.path.lexists(yaml_path.with_suffix(".sdf")) or not _NAME.fullmatch(name):
                 continue
             if name in found:
                 raise ModelError(
@@ -325,6 +341,8 @@ def load_furniture(name: str, path: Iterable[str | os.PathLike] = ()) -> Furnitu
     file is read again."""
     if not isinstance(name, str):
         raise ModelError(f"a furniture is named by a string, not {name!r}")
+    if path is None:
+        raise ModelError("the furniture path must be a list of directories, not None")
     files = furniture_files(path)
     if name not in files:
         raise ModelError(f"unknown furniture '{name}'; choose one of: {', '.join(files)}")
@@ -334,7 +352,12 @@ def load_furniture(name: str, path: Iterable[str | os.PathLike] = ()) -> Furnitu
 
 
 def _version(path: Path) -> tuple[int, int, int]:
-    st = path.stat()
+    try:
+        st = path.stat()
+    except OSError as e:  # a dangling or looping link
+        raise ModelError(f"cannot read the furniture file '{path}': {e.strerror}") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise ModelError(f"the furniture file '{path}' is not a regular file")
     return st.st_ino, st.st_size, st.st_mtime_ns
 
 
@@ -357,9 +380,14 @@ def _load(yaml_path: Path, sdf_path: Path, *_versions) -> FurnitureSpec:
     except (KeyError, TypeError, AttributeError) as e:
         raise ModelError(f"cannot read furniture metadata '{yaml_path}' ({e})") from None
     by_name = {p.name: p for p in parts}
+    if not parts:
+        raise ModelError(f"the furniture '{name}' in '{yaml_path}' has no parts")
     if len(by_name) != len(parts):
         raise ModelError(f"the parts of '{name}' in '{yaml_path}' must have unique names")
     connections = tuple(_as_connection(c, by_name, name) for c in raw_connections)
+    grouped = [n for group in interchangeable for n in group]
+    if len(set(grouped)) != len(grouped):
+        raise ModelError(f"the interchangeable groups of '{name}' must not share a part")
     for group in interchangeable:
         if len(set(group)) != len(group) or not all(
             n in by_name and not by_name[n].fixed for n in group
@@ -368,6 +396,9 @@ def _load(yaml_path: Path, sdf_path: Path, *_versions) -> FurnitureSpec:
         if len({replace(by_name[n], name="") for n in group}) != 1:
             raise ModelError(f"the interchangeable parts {list(group)} of '{name}' differ")
     sdf, frames = _read_sdf(sdf_path, name)
+    for model in frames:
+        if model not in by_name:
+            raise ModelError(f"the nested model '{model}' of {sdf_path} is no part of '{name}'")
     for p in parts:
         if p.name not in frames:
             raise ModelError(f"part '{p.name}' of '{name}' has no nested model in {sdf_path}")
@@ -377,7 +408,24 @@ def _load(yaml_path: Path, sdf_path: Path, *_versions) -> FurnitureSpec:
         for part, site in ((c.part, c.part_site), (c.target, c.target_site)):
             if site not in frames[part]:
                 raise ModelError(f"part '{part}' of '{name}' has no site frame '{site}'")
-    return FurnitureSpec(name, sdf, parts, connections, interchangeable, str(yaml_path))
+    spec = FurnitureSpec(name, sdf, parts, connections, interchangeable, str(yaml_path))
+    _check_with_drake(spec, sdf_path)
+    return spec
+
+
+def _check_with_drake(spec: FurnitureSpec, sdf_path: Path) -> None:
+    """Raise ModelError unless Drake parses the piece, each part one body: what only Drake
+    refuses (a bad pose, a missing mesh, a frame attached to nothing) is found here, when
+    the piece loads, not in the middle of a station build."""
+    plant = MultibodyPlant(0.0)
+    try:
+        instances = add_furniture(plant, make_parser(plant), spec)
+    except RuntimeError as e:
+        first = (str(e).strip().splitlines() or [type(e).__name__])[0][:160]
+        raise ModelError(f"Drake cannot load {sdf_path}: {first}") from None
+    for part, instance in instances.items():
+        if len(plant.GetBodyIndices(instance)) != 1:
+            raise ModelError(f"part '{part}' of '{spec.name}' must be one link in {sdf_path}")
 
 
 def _read_sdf(path: Path, name: str) -> tuple[str, dict[str, set[str]]]:
@@ -394,7 +442,10 @@ def _read_sdf(path: Path, name: str) -> tuple[str, dict[str, set[str]]]:
         raise ModelError(f"the furniture model '{path}' needs one top-level <model name='{name}'>")
     relative = [u for u in root.iter("uri") if u.text and "://" not in u.text.strip()]
     for uri in relative:
-        uri.text = (path.parent.resolve() / uri.text.strip()).as_uri()
+        target = path.parent.resolve() / uri.text.strip()
+        if not target.is_file():
+            raise ModelError(f"the furniture model '{path}' names a missing file '{target}'")
+        uri.text = target.as_uri()
     if relative:
         ET.register_namespace("drake", "http://drake.mit.edu")
         text = ET.tostring(root, encoding="unicode")
@@ -432,8 +483,12 @@ def add_furniture(
     by_part = {}
     for instance in instances:
         scoped = plant.GetModelInstanceName(instance)
-        if "::" in scoped:
-            by_part[scoped.rsplit("::", 1)[1]] = instance
+        if scoped == spec.name:
+            continue
+        owner, _, part = scoped.partition("::")
+        if owner != spec.name or "::" in part or part in by_part:
+            raise ModelError(f"the model '{scoped}' of '{spec.name}' is no part of it")
+        by_part[part] = instance
     missing = [p.name for p in spec.parts if p.name not in by_part]
     if missing:
         raise ModelError(f"the model of '{spec.name}' lacks the parts: {', '.join(missing)}")

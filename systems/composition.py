@@ -385,6 +385,7 @@ def add_composition(
     `compiled` and every controller has a compiled task, else a `NullspaceComposition` fed
     by one `ControllerSystem` per controller (named ``<name><suffix>``). The other arguments
     are NullspaceComposition's. The caller connects `desired_state` (and `status`, `step`)."""
+    composition = Composition.parse(composition)
     missing = [n for n in composition.priority if n not in controllers]
     if missing:
         raise ControllerError(f"no controller named {', '.join(map(repr, missing))}")
@@ -395,12 +396,14 @@ def add_composition(
                 composition, kinematics, chosen, settings, plant_time_step, end_after
             )
         )
+        composer.set_name(f"{composer.get_name()}{suffix}")
         builder.Connect(arm_state, composer.GetInputPort("arm_state"))
         goals = {name: composer.GetInputPort(f"goal_{name}") for name in chosen}
         return AddedComposition(composer, {}, goals, [composer.GetInputPort("grasp")])
     composer = builder.AddSystem(
         NullspaceComposition(composition, kinematics, settings, plant_time_step, end_after)
     )
+    composer.set_name(f"{composer.get_name()}{suffix}")
     builder.Connect(arm_state, composer.GetInputPort("arm_state"))
     systems = {}
     for name, controller in chosen.items():

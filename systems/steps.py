@@ -303,6 +303,8 @@ class Retreat(StepHandler):
         return Outcome.DONE if elapsed >= sup.settings.gripper_time else Outcome.RUNNING
 
 
+MOVE_TARGETS = ("pre_grasp", "grasp", "post_grasp", "ready")  # ready: connect actions only
+
 HANDLERS: dict[str, StepHandler] = {
     "gripper_open": GripperOpen(),
     "gripper_close": GripperClose(),

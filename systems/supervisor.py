@@ -49,13 +49,13 @@ from pydrake.systems.framework import BasicVector, EventStatus, InputPortIndex, 
 from ccb.checks import is_finite
 from ccb.composition import Composition
 from ccb.controllers import FrameGoal, JointController, controllers_from_basis
-from ccb.errors import ControllerError
+from ccb.errors import ControllerError, ExecutionError
 from ccb.models.baxter import FINGER_OPEN, arm_joint_names
 from ccb.models.furniture import site_in_gripper
 from ccb.settings import CONTROLLER_PERIOD, SupervisorSettings
 from ccb.systems.composition import STATUS_FIELDS, CompositionStatus, composition_status
 from ccb.systems.events import ConnectRecord, Event, EventKind
-from ccb.systems.steps import HANDLERS, JOINT, POSE, RETREAT, Outcome
+from ccb.systems.steps import HANDLERS, JOINT, MOVE_TARGETS, POSE, RETREAT, Outcome
 
 __all__ = [
     "JOINT", "POSE", "ConnectRecord", "Mode", "Supervisor", "SupervisorSettings",
@@ -158,6 +158,12 @@ class Supervisor(LeafSystem):
         self._spec = station.spec
         self._welds = station.welds  # builds the weld names
         self._plan = list(plan.actions)
+        _check_runnable(basis, self._plan)
+        if s.pick_up not in {g.action for g in basis.temporal_graphs}:  # recoveries restart it
+            raise ExecutionError(
+                f"the supervisor's pick_up {s.pick_up!r} is no action of the basis; set "
+                "supervisor.pick_up to the basis's grasping action"
+            )
         self._basis = basis
         self._ranked = ranked
         self._selector = selector
@@ -438,3 +444,23 @@ class Supervisor(LeafSystem):
             if not self._spec.part(part).fixed:
                 self._plant.SetFreeBodyPose(self._plant_context, body, poses[int(body.index())])
         return q
+
+
+def _check_runnable(basis, actions) -> None:
+    """Raise ExecutionError, before any simulation, unless the supervisor can run every step
+    of the temporal graphs of `actions`: a step kind with a handler, a move to a target it
+    knows (to `ready` only in a connect action)."""
+    for name in dict.fromkeys(a.name for a in actions):
+        connect = name in basis.connect_actions
+        for step in basis.temporal(name).steps:
+            where = f"step '{step.kind}' of the temporal graph {name!r}"
+            if step.kind not in HANDLERS:
+                kinds = ", ".join(HANDLERS)
+                raise ExecutionError(f"the supervisor cannot run {where}; it runs {kinds}")
+            if step.kind == "move" and (
+                step.target not in MOVE_TARGETS or (step.target == "ready" and not connect)
+            ):
+                raise ExecutionError(
+                    f"the supervisor cannot move to {step.target!r} in {where}; it moves to "
+                    f"{', '.join(MOVE_TARGETS)} (ready in connect actions only)"
+                )
