@@ -246,6 +246,9 @@ def _add_estimate(sub) -> None:
         "--furniture", help=f"{PIECE} (default: swivel_chair for insert, table for screw)"
     )
     _add_furniture_path(p)
+    p.add_argument(
+        "--scenario", type=_path, help="scenario YAML: its composer, arm and walkout settings"
+    )
     p.add_argument("--out", type=_path, help="write the table here; its checkpoint goes beside it")
     p.add_argument("--json", type=_path, help="write the summary here")
     p.add_argument("--resume", action="store_true", help="continue the checkpoint of --out")
@@ -266,9 +269,12 @@ def _run_estimate(args) -> dict:
         time_step=args.time_step, furniture=args.furniture,
         furniture_path=tuple(map(str, args.furniture_path or ())),
     )  # fmt: skip
+    from ccb.diagrams.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario) if args.scenario else None
     started = time.perf_counter()
     table = run_estimate(
-        request, _basis(args), workers=args.workers, scheduler=args.scheduler,
+        request, _basis(args), scenario=scenario, workers=args.workers, scheduler=args.scheduler,
         checkpoint=checkpoint_path(args.out) if args.out else None, resume=args.resume,
         progress=not args.quiet,
     )  # fmt: skip

@@ -1,9 +1,10 @@
-"""The settings a scenario nests (`ccb.diagrams.scenario.Scenario`): how compositions run
-and how the supervisor executes a plan. Plain dataclasses, Drake-free and cheap to import,
-each checked on construction and by `validate` (a YAML load sets fields one by one)."""
+"""The settings a scenario nests (`ccb.diagrams.scenario.Scenario`): how compositions run,
+how the supervisor executes a plan, and how walkouts sample and step. Plain dataclasses,
+Drake-free and cheap to import, each checked on construction and by `validate` (a YAML load
+sets fields one by one)."""
 
 import numbers
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from ccb.checks import is_finite
 from ccb.errors import ControllerError
@@ -118,4 +119,40 @@ class SupervisorSettings:
                 )
         if self.retry not in ("same", "next"):
             raise ControllerError(f"unknown retry {self.retry!r}; choose same or next")
+        return self
+
+
+@dataclass
+class WalkoutSettings:
+    """How walkouts sample their states and step their plant (`WalkoutConfig.from_scenario`;
+    the estimate's own time step, when given, overrides `time_step`)."""
+
+    # [s] the dynamic walkout plant's step: one per controller update, its command's end
+    # point reached within the step (the walkout module's fidelity note).
+    time_step: float = CONTROLLER_PERIOD
+    sample_tries: int = 1000  # rejection-sampling budget for one collision-free configuration
+    # [m] ready starts: the held part's site this far above its goal, along z, uniformly.
+    ready_distance: list[float] = field(default_factory=lambda: [0.05, 0.07])
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> "WalkoutSettings":
+        """Returns self, or raises ControllerError on the first setting of the wrong type or
+        out of range."""
+        if not (is_finite(self.time_step) and 0 < self.time_step <= MAX_PERIOD):
+            raise ControllerError(
+                f"the walkout time step must be in (0, {MAX_PERIOD:g}] s, not {self.time_step!r}"
+            )
+        tries = self.sample_tries
+        if isinstance(tries, bool) or not isinstance(tries, numbers.Integral) or tries < 1:
+            raise ControllerError(f"sample_tries must be a positive integer, not {tries!r}")
+        d = self.ready_distance
+        if not (
+            isinstance(d, list | tuple)
+            and len(d) == 2
+            and all(map(is_finite, d))
+            and 0 <= d[0] <= d[1] <= 1.0
+        ):
+            raise ControllerError(f"the ready distance must be [low, high] in [0, 1] m, not {d!r}")
         return self

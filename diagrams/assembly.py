@@ -154,10 +154,9 @@ class OnlineSelector:
         self._basis, self._workers = basis, {}
         for a in plan.actions:
             if a.name in basis.connect_actions and (a.name, a.args[0]) not in self._workers:
-                config = WalkoutConfig(
-                    furniture, a.name, a.args[0], fidelity, settings=scenario.composer,
-                    side=scenario.supervisor.arm, arm_kp=scenario.arm_kp, arm_kd=scenario.arm_kd,
-                )  # fmt: skip
+                config = WalkoutConfig.from_scenario(
+                    scenario, furniture, a.name, part=a.args[0], fidelity=fidelity
+                )
                 worker = WalkoutWorker(config, basis)
                 for composition in basis.action_space(a.name):
                     worker.prepare(composition)

@@ -74,6 +74,7 @@ from ccb.models.baxter import NEUTRAL_ARM_Q
 from ccb.models.furniture import load_furniture
 from ccb.stats import Outcome
 
+from .scenario import Scenario
 from .walkout import WalkoutConfig, WalkoutWorker, connect_task, is_walkout_fault
 
 CHUNK = 10  # walkouts per chunk, at most: IPC costs < 2 %, a kill loses <= 10 per worker
@@ -509,7 +510,7 @@ def _distributed():
 # ---- the estimators -----------------------------------------------------------------------
 
 
-RUN_OPTIONS = ("workers", "client", "scheduler", "checkpoint", "resume", "progress")
+RUN_OPTIONS = ("workers", "client", "scheduler", "checkpoint", "resume", "progress", "scenario")
 
 
 def estimate(basis: CausalControlBasis | None, action: str, **options) -> EstimateTable:
@@ -534,21 +535,28 @@ def run_estimate(
     checkpoint: Path | None = None,
     resume: bool = False,
     progress: bool = True,
+    scenario: Scenario | None = None,
 ) -> EstimateTable:
     """The estimate table `request` asks for (see `EstimateRequest`), from the walkouts of
     `run_walkouts` with its executors and checkpoints. ``basis`` None is the default basis.
-    The workers receive the piece's spec, not its name."""
+    The walkouts run as `scenario` executes (`WalkoutConfig.from_scenario`: its composer,
+    arm gains, arm and walkout settings; None: the defaults); the request's furniture path,
+    else the scenario's, finds the piece. The workers receive its spec, not its name."""
     if not isinstance(request, EstimateRequest):
         raise EstimatesError(f"run_estimate takes an EstimateRequest, not {request!r}.")
+    if scenario is not None and not isinstance(scenario, Scenario):
+        raise EstimatesError(f"the scenario must be a Scenario or None, not {scenario!r}.")
+    scenario = (Scenario() if scenario is None else scenario).validate()
     basis = default_basis() if basis is None else basis
     space = request.validate(basis, workers)
     r = request
     n, seed, steps, ready_noise = int(r.n), int(r.seed), int(r.steps), float(r.ready_noise)
-    time_step = WalkoutConfig.time_step if r.time_step is None else float(r.time_step)
-    spec = load_furniture(default_furniture(r.action, r.furniture), r.furniture_path)
-    config = WalkoutConfig(
-        furniture=spec, action=r.action, fidelity=r.fidelity, steps=steps, starts=r.starts,
-        ready_noise=ready_noise, time_step=time_step,
+    path = r.furniture_path or scenario.furniture_path
+    spec = load_furniture(default_furniture(r.action, r.furniture), path)
+    step = {} if r.time_step is None else {"time_step": float(r.time_step)}
+    config = WalkoutConfig.from_scenario(
+        scenario, spec, r.action, fidelity=r.fidelity, steps=steps, starts=r.starts,
+        ready_noise=ready_noise, **step,
     ).validate()  # fmt: skip
     connect_task(spec, r.action, config.part or None)  # fail early
     method, start = r.method, r.start

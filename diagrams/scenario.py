@@ -19,7 +19,12 @@ from ccb.errors import ControllerError, ModelError, ScenarioError
 from ccb.io import MAX_YAML_BYTES, load_yaml
 from ccb.models.baxter import ARM_KD, ARM_KP
 from ccb.models.furniture import furniture_names
-from ccb.settings import MAX_STEPS_PER_UPDATE, ComposerSettings, SupervisorSettings
+from ccb.settings import (
+    MAX_STEPS_PER_UPDATE,
+    ComposerSettings,
+    SupervisorSettings,
+    WalkoutSettings,
+)
 
 MAX_DISTANCE = 10.0  # [m] of any position or length from Baxter's base: the station's size
 MAX_YAW = 4 * math.pi  # [rad] of a yaw bound
@@ -71,6 +76,7 @@ class Scenario:
     placement: Placement = dc.field(default_factory=Placement)
     composer: ComposerSettings = dc.field(default_factory=ComposerSettings)  # every composition
     supervisor: SupervisorSettings = dc.field(default_factory=SupervisorSettings)
+    walkout: WalkoutSettings = dc.field(default_factory=WalkoutSettings)  # the estimates'
 
     def validate(self) -> "Scenario":
         """Raise ScenarioError on the first field of the wrong type or out of range; returns
@@ -95,7 +101,11 @@ class Scenario:
             raise ScenarioError(f"the seed must be a non-negative integer, not {_show(seed)}")
         if seed > MAX_SEED:
             raise ScenarioError("the seed must be below 2**64")
-        for name, cls in (("composer", ComposerSettings), ("supervisor", SupervisorSettings)):
+        for name, cls in (
+            ("composer", ComposerSettings),
+            ("supervisor", SupervisorSettings),
+            ("walkout", WalkoutSettings),
+        ):
             settings = getattr(self, name)
             if not isinstance(settings, cls):
                 raise ScenarioError(f"{name} must be a {cls.__name__}, not {_show(settings)}")

@@ -113,7 +113,7 @@ from ccb.models.furniture import (
     part_sdf,
     site_in_gripper,
 )
-from ccb.settings import MAX_STEPS_PER_UPDATE, ComposerSettings
+from ccb.settings import MAX_STEPS_PER_UPDATE, ComposerSettings, WalkoutSettings
 from ccb.stats import Outcome
 from ccb.systems.composition import add_composition
 from ccb.systems.controllers import ControllerSystem
@@ -167,14 +167,14 @@ class WalkoutConfig:
     part: str = ""  # the held part; "" = the first part `action` connects (column, leg0)
     fidelity: str = "dynamic"
     steps: int = 300  # T: controller updates at most
-    time_step: float = 0.05  # [s] walkout plant step: one per controller update (module note)
+    time_step: float = WalkoutSettings.time_step  # [s] the plant step (`WalkoutSettings`)
     settings: ComposerSettings = field(default_factory=ComposerSettings)
     side: str = "right"
     arm_kp: float = ARM_KP  # [N m/rad]
     arm_kd: float = ARM_KD  # [N m s/rad]
-    sample_tries: int = 1000  # rejection-sampling budget for one collision-free configuration
+    sample_tries: int = WalkoutSettings.sample_tries  # per collision-free configuration
     starts: str = "uniform"  # the start distribution: "uniform" (the paper's) or "ready"
-    ready_distance: tuple[float, float] = (0.05, 0.07)  # [m] site above its goal, along z
+    ready_distance: tuple[float, float] = tuple(WalkoutSettings().ready_distance)  # [m]
     ready_noise: float = DEFAULT_READY_NOISE  # [rad] ready starts: each joint off by U[-n, n]
 
     def __post_init__(self) -> None:
@@ -188,6 +188,19 @@ class WalkoutConfig:
         d = self.ready_distance
         if isinstance(d, list | tuple | np.ndarray) and np.ndim(d) == 1:
             object.__setattr__(self, "ready_distance", tuple(_plain(v) for v in d))
+
+    @classmethod
+    def from_scenario(cls, scenario, furniture: FurnitureSpec, action: str, **fields):
+        """The config of walkouts that run as `scenario` executes: its composer settings,
+        arm gains and arm, and its walkout settings; `fields` set the others (part,
+        fidelity, steps, starts, ready_noise) or override these."""
+        w = scenario.walkout
+        base = dict(
+            settings=scenario.composer, side=scenario.supervisor.arm, arm_kp=scenario.arm_kp,
+            arm_kd=scenario.arm_kd, time_step=w.time_step, sample_tries=w.sample_tries,
+            ready_distance=tuple(w.ready_distance),
+        )  # fmt: skip
+        return cls(furniture=furniture, action=action, **{**base, **fields})
 
     def validate(self) -> WalkoutConfig:
         """This config, or a ControllerError naming the first bad field."""

@@ -4,6 +4,7 @@
 # from ccb.diagrams.scenario import Scenario; print(yaml_dump_typed(Scenario()))"` prints them all.
 #   ccb station --scenario examples/scenario.yaml --record station.html
 #   ccb assemble stool --scenario examples/scenario.yaml --trials 2
+#   ccb estimate insert --furniture stool --scenario examples/scenario.yaml --walkouts 20
 seed: 3
 furniture: stool
 plant_config:
@@ -18,3 +19,7 @@ supervisor:                      # how the plan is executed
   retry: next                    # after a failed connect: the next-best composition
   max_connect_attempts: 3
   move_timeout: 8.0              # [s] a move not converged by then has failed
+walkout:                         # how the estimates' walkouts sample and step
+  time_step: 0.05                # [s] the walkout plant's step (--time-step overrides it)
+  sample_tries: 1000             # draws for one collision-free configuration
+  ready_distance: [0.05, 0.07]   # [m] ready starts: the site this far above its goal

@@ -419,7 +419,7 @@ def test_composer_entries_refuse_misshapen_input(composer):
         (lambda: ComposerSettings(window=True), "window must be a positive integer"),
         (lambda: ComposerSettings(formula="fastest"), "unknown formula"),
         (lambda: ComposerSettings(progress=1.5), "progress must be a fraction"),
-        (lambda: ComposerSettings(period=math.nan), "period must be positive"),
+        (lambda: ComposerSettings(period=math.nan), r"period must be in \(0, 1\] s"),
         (lambda: ComposerSettings(margin=-0.01), "margin must be a number >= 0"),
         (
             lambda: NullspaceComposition(Composition.parse("pos"), KIN, end_after=2.5),

@@ -1,5 +1,6 @@
 """The example files in examples/, used as the README uses them."""
 
+import json
 from pathlib import Path
 
 from clitools import ccb
@@ -35,3 +36,28 @@ def test_a_bad_nested_setting_is_one_sentence(tmp_path):
     out = ccb("station", "--scenario", str(path))
     assert out.returncode == 2 and "Traceback" not in out.stderr
     assert "the scenario's supervisor settings: unknown retry 'again'" in out.stderr
+
+
+def test_walkouts_by_default_run_as_the_default_scenario():
+    """One source of every default: a walkout config from the default scenario is the
+    default config, so the shipped tables are what `ccb estimate` makes."""
+    from ccb.diagrams.scenario import Scenario
+    from ccb.diagrams.walkout import WalkoutConfig
+    from ccb.models.furniture import load_furniture
+
+    spec = load_furniture("swivel_chair")
+    assert WalkoutConfig.from_scenario(Scenario(), spec, "insert") == WalkoutConfig(spec, "insert")
+
+
+def test_an_estimate_walks_out_with_its_scenario(tmp_path):
+    scenario = tmp_path / "s.yaml"
+    scenario.write_text("walkout: {time_step: 0.025, sample_tries: 500}\n")
+    out = ccb(
+        "estimate", "insert", "--scenario", str(scenario), "--walkouts", "1", "--steps", "2",
+        "--workers", "1", "--quiet", "--out", str(tmp_path / "t.json"),
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert json.loads((tmp_path / "t.json").read_text())["time_step"] == 0.025
+    scenario.write_text("walkout: {sample_tries: 0}\n")
+    out = ccb("estimate", "insert", "--scenario", str(scenario), "--walkouts", "1")
+    assert out.returncode == 2 and "sample_tries must be a positive integer" in out.stderr
