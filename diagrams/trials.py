@@ -4,8 +4,9 @@ Trial k of a run with seed S uses the scenario seed S + k: the parts' placement 
 table is drawn from it (`ccb.diagrams.scenario.Scenario.seed`), so a trial is reproduced by
 its seed alone and a resumed run draws the same scenes as an uninterrupted one.
 
-The results file is a `ccb.io.RunLog`: a header naming the run (furniture, seed, trials,
-method, retry, the basis and the estimates used), then one line per trial, written, flushed
+The results file is a `ccb.io.RunLog`: a header naming the run (furniture and its
+fingerprint, seed, trials, method, retry, bump, the basis, the scenario's fingerprint and the
+estimates used), then one line per trial, written, flushed
 and fsynced as soon as the trial ends, by the one process that holds it locked. `resume=True`
 keeps the trials the file holds and runs only the missing seeds; a file of another run, or a
 trial that is not one of this run's, is refused.
