@@ -105,6 +105,14 @@ def _add_furniture_path(p) -> None:
     )  # fmt: skip
 
 
+def _add_robot(p) -> None:
+    p.add_argument(
+        "--robot", metavar="NAME|FILE",
+        help="a shipped robot (baxter, panda) or a robot description YAML (default baxter)",
+    )  # fmt: skip
+    p.add_argument("--arm", metavar="NAME", help="the arm that works (default: the robot's first)")
+
+
 def _add_basis(p) -> None:
     p.add_argument(
         "--basis", type=_path, metavar="FILE",
@@ -131,6 +139,7 @@ def _add_station(sub) -> None:
     # No defaults here: a flag overrides the --scenario file, whose defaults are the Scenario's.
     p.add_argument("--furniture", help=f"{PIECE} (default swivel_chair)")
     _add_furniture_path(p)
+    _add_robot(p)
     p.add_argument("--seed", type=_seed(), help="default 0")
     p.add_argument("--scenario", type=_path, help="scenario YAML (flags override it)")
     p.add_argument("--duration", type=_number(1e-3, 3600.0), default=2.0, help="[s] simulated")
@@ -145,11 +154,12 @@ def _run_station(args) -> dict:
 
     scenario = load_scenario(
         args.scenario, furniture=args.furniture, furniture_path=_furniture_path(args),
-        seed=args.seed,
+        seed=args.seed, robot=args.robot, arm=args.arm,
     )  # fmt: skip
     report = run_station(scenario, duration=args.duration, record=args.record)
     print(
-        f"station {scenario.furniture} (seed {scenario.seed}): {len(report['parts'])} parts, "
+        f"station {scenario.furniture} (seed {scenario.seed}, {report['robot']}): "
+        f"{len(report['parts'])} parts, "
         f"built in {report['build_s']:.2f} s, {report['duration_s']:.1f} s simulated in "
         f"{report['sim_wall_s']:.2f} s ({report['step_us']:.0f} µs per plant step)"
     )
@@ -165,6 +175,7 @@ def _add_compose(sub) -> None:
     p.add_argument("--furniture", help=f"{PIECE} (default swivel_chair)")
     _add_furniture_path(p)
     _add_basis(p)
+    _add_robot(p)
     p.add_argument("--action", default="insert", help="a connect action of the basis")
     p.add_argument("--composition", required=True, help='e.g. "pos ◁ rot" (or "pos <| rot")')
     p.add_argument("--part", help="the held part (default: column for insert, leg0 for screw)")
@@ -185,7 +196,7 @@ def _run_compose(args) -> dict:
 
     scenario = load_scenario(
         args.scenario, furniture=args.furniture, furniture_path=_furniture_path(args),
-        seed=args.seed,
+        seed=args.seed, robot=args.robot, arm=args.arm,
     )  # fmt: skip
     composition = Composition.parse(args.composition)
     r = run_compose(
@@ -246,9 +257,11 @@ def _add_estimate(sub) -> None:
         "--furniture", help=f"{PIECE} (default: swivel_chair for insert, table for screw)"
     )
     _add_furniture_path(p)
+    _add_robot(p)
     p.add_argument(
-        "--scenario", type=_path, help="scenario YAML: its composer, arm and walkout settings"
-    )
+        "--scenario", type=_path,
+        help="scenario YAML: its composer settings, robot, arm and walkout settings",
+    )  # fmt: skip
     p.add_argument("--out", type=_path, help="write the table here; its checkpoint goes beside it")
     p.add_argument("--json", type=_path, help="write the summary here")
     p.add_argument("--resume", action="store_true", help="continue the checkpoint of --out")
@@ -271,7 +284,7 @@ def _run_estimate(args) -> dict:
     )  # fmt: skip
     from ccb.diagrams.scenario import load_scenario
 
-    scenario = load_scenario(args.scenario) if args.scenario else None
+    scenario = load_scenario(args.scenario, robot=args.robot, arm=args.arm)
     started = time.perf_counter()
     table = run_estimate(
         request, _basis(args), scenario=scenario, workers=args.workers, scheduler=args.scheduler,
@@ -347,6 +360,7 @@ def _add_assemble(sub) -> None:
     p.add_argument("furniture", help=PIECE)
     _add_furniture_path(p)
     _add_basis(p)
+    _add_robot(p)
     p.add_argument("--trials", type=_integer(1, MAX_TRIALS), default=1, help="trials (1)")
     p.add_argument("--seed", type=_seed(), default=0, help="trial k uses seed + k")
     p.add_argument(
@@ -394,6 +408,7 @@ def _run_assemble(args) -> dict:
         method=args.method, retry=args.retry, record=args.record, results=results,
         resume=args.resume, progress=not args.quiet, on_trial=line, bump=args.bump,
         furniture_path=args.furniture_path or (), basis=_basis(args), scenario=args.scenario,
+        robot=args.robot, arm=args.arm,
     )  # fmt: skip
     from ccb.stats import wilson_interval
 

@@ -328,9 +328,11 @@ class EstimateTable:
         seed: int,
         starts: str = "uniform",
         time_step: float | None = None,
+        robot: str = ROBOT,
     ) -> EstimateTable:
         """Group ``results`` by composition over ``basis.action_space(action)``; every
-        composition needs walkouts, and a walkout of any other composition is refused."""
+        composition needs walkouts, and a walkout of any other composition is refused.
+        `robot` is ``"<robot>/<arm>"``, the arm the walkouts ran on."""
         space = {c.label: c for c in basis.action_space(action)}
         groups: dict[str, list[WalkoutResult]] = {label: [] for label in space}
         for r in results:
@@ -341,7 +343,7 @@ class EstimateTable:
         n = max(e.n for e in estimates)
         return cls(
             action, method, fidelity, steps, seed, estimates, basis.hash,
-            walkouts_per_composition=n, starts=starts, time_step=time_step,
+            walkouts_per_composition=n, starts=starts, time_step=time_step, robot=robot,
         )  # fmt: skip
 
     # ---- files --------------------------------------------------------------------------
@@ -570,13 +572,16 @@ def _major_minor(version: str) -> tuple[int, int]:
     return int(m[1]), int(m[2])
 
 
-def default_estimates_path(action: str, starts: str = "ready") -> Path:
-    """The shipped estimates of `action` (package data), which may not exist: walkouts from
-    `ready` starts (what the assembly selects with), or from the paper's `uniform` starts
-    (Tables I and II)."""
+def default_estimates_path(action: str, starts: str = "ready", robot: str = ROBOT) -> Path:
+    """The shipped estimates of `action` on `robot` ("<robot>/<arm>"; package data), which
+    may not exist: walkouts from `ready` starts (what the assembly selects with), or from
+    the paper's `uniform` starts (Tables I and II). Baxter's right arm's have no robot in
+    their name; another arm's end in ``_<robot>_<arm>``."""
     from importlib.resources import files
 
     suffix = "" if starts == "uniform" else f"_{starts}"
+    if robot != ROBOT:
+        suffix += "_" + robot.replace("/", "_")
     return Path(str(files("ccb") / "data" / f"estimates_{action}{suffix}.json"))
 
 
@@ -612,10 +617,10 @@ def load_estimates(
                 f"the estimates given have no table for '{action}', which the task needs: add "
                 f"one (made by `ccb estimate {action}`), or give none to use the shipped ones."
             )
-        path = default_estimates_path(action)
+        path = default_estimates_path(action, robot=robot)
         if not path.exists():
             raise EstimatesError(
-                f"no estimates for action '{action}': give --estimates FILE "
+                f"no estimates for action '{action}' on {robot}: give --estimates FILE "
                 f"(made by `ccb estimate {action}`)."
             )
         tables[action] = EstimateTable.load(path, basis=basis, action=action, robot=robot)

@@ -40,7 +40,8 @@ MAX_WALKOUTS = 1_000_000  # per composition (the paper used 500)
 MAX_STEPS = 100_000  # T, updates per walkout (the paper's is 300)
 MAX_WORKERS = 1024  # local processes
 MAX_SEED = 2**63 - 1
-CHECKPOINT_FORMAT = "ccb walkout checkpoint 3"  # 2: run ids; 3: the furniture by fingerprint
+# 2: run ids; 3: the furniture by fingerprint; 4: the robot and arm by fingerprint
+CHECKPOINT_FORMAT = "ccb walkout checkpoint 4"
 DEFAULT_READY_NOISE = 0.02  # [rad] per joint, the ready starts' spread
 
 

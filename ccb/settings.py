@@ -8,7 +8,6 @@ from dataclasses import dataclass, field
 
 from ccb.checks import is_finite
 from ccb.errors import ControllerError
-from ccb.models.baxter import SIDES
 
 CONTROLLER_PERIOD = 0.05  # [s] every composition's update period (20 Hz), and the supervisor's
 MAX_PERIOD = 1.0  # [s] a controller that updates more slowly than this is not reactive
@@ -61,9 +60,9 @@ class ComposerSettings:
 
 @dataclass
 class SupervisorSettings:
-    """The arm, time-outs [s], offsets [m], angles [rad] and retry bounds of the supervisor."""
+    """The time-outs [s], offsets [m], angles [rad] and retry bounds of the supervisor (the
+    arm it drives is the scenario's `arm`)."""
 
-    arm: str = "right"  # Baxter's arm that assembles; the other holds still
     pick_up: str = "pick-up"  # the action that grasps a part: recoveries start it again
     move_timeout: float = 8.0  # [s] a move that has not converged by then is over
     compose_updates: int = 300  # T of the compose step
@@ -94,11 +93,9 @@ class SupervisorSettings:
 
     def validate(self) -> "SupervisorSettings":
         """Returns self, or raises ControllerError on the first setting of the wrong type or
-        out of range: the arm one of Baxter's sides, the pick-up a name, times [s], the
+        out of range: the pick-up a name, times [s], the
         grasp and in-hand tolerances [m] and the branch jump [rad] positive, distances [m]
         >= 0, counts positive integers, retry "same" or "next"."""
-        if self.arm not in SIDES:
-            raise ControllerError(f"the supervisor's arm is one of {SIDES}, not {self.arm!r}")
         if not (isinstance(self.pick_up, str) and self.pick_up):
             raise ControllerError(f"the supervisor's pick_up names an action, not {self.pick_up!r}")
         for name in (

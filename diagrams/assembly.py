@@ -3,7 +3,7 @@
 `build_assembly_diagram` wires the station, one `pose` composition for the moves, one
 NullspaceComposition per composition the plan may use (its controllers' goals and grasp come
 from the supervisor), a PortSwitch (the `manipulation` package's idiom) that lets the
-supervisor pick which composition drives its arm (`SupervisorSettings.arm`; the other holds
+supervisor pick which composition drives its arm (`Scenario.arm`; every other arm holds
 still), and the supervisor itself.
 
 `run_trial` plans, selects (a lookup in the estimates), executes until the supervisor is
@@ -27,7 +27,6 @@ from ccb.composition import Composition
 from ccb.diagrams.scenario import Scenario
 from ccb.diagrams.station import StationDiagram, build_station
 from ccb.errors import CcbError, EstimatesError, ExecutionError
-from ccb.models.baxter import NEUTRAL_ARM_Q, SIDES, arm_joint_names
 from ccb.pddl import plan as pddl_plan
 from ccb.systems.composition import NullspaceComposition, add_composition
 from ccb.systems.events import EventMatch
@@ -59,8 +58,8 @@ def build_assembly_diagram(
     settings = scenario.supervisor
     builder = DiagramBuilder()
     station = builder.AddSystem(build_station(scenario, meshcat))
-    arm = settings.arm
-    kinematics = ArmKinematics(arm)
+    kinematics = ArmKinematics(station.robot, scenario.arm_description().name)
+    arm = kinematics.name
     used = [JOINT, POSE]
     attempts = settings.max_connect_attempts if settings.retry == "next" else 1
     if selector is not None:  # any composition may come first
@@ -70,7 +69,7 @@ def build_assembly_diagram(
             if composition not in used:
                 used.append(composition)
     slots = {c: i for i, c in enumerate(used)}
-    switch = builder.AddSystem(PortSwitch(14))
+    switch = builder.AddSystem(PortSwitch(2 * kinematics.num_joints))
     switch_ports = [switch.DeclareInputPort(f"composition_{i}") for i in slots.values()]
     supervisor = builder.AddSystem(
         Supervisor(
@@ -111,11 +110,19 @@ def build_assembly_diagram(
     builder.Connect(supervisor.GetOutputPort("gripper_position"), gripper)
     builder.Connect(station.GetOutputPort("body_poses"), supervisor.GetInputPort("body_poses"))
     builder.Connect(arm_state, supervisor.GetInputPort("arm_state"))
-    (other,) = (side for side in SIDES if side != arm)
-    hold = builder.AddSystem(ConstantVectorSource(np.r_[NEUTRAL_ARM_Q, np.zeros(7)]))
-    builder.Connect(hold.get_output_port(), station.GetInputPort(f"{other}_arm_desired_state"))
-    closed = builder.AddSystem(ConstantVectorSource([0.0]))
-    builder.Connect(closed.get_output_port(), station.GetInputPort(f"{other}_gripper_position"))
+    for other in station.robot.arms:  # every other arm holds its neutral pose, closed
+        if other.name == arm:
+            continue
+        hold = builder.AddSystem(
+            ConstantVectorSource(np.r_[other.neutral, [0.0] * other.num_joints])
+        )
+        builder.Connect(
+            hold.get_output_port(), station.GetInputPort(f"{other.name}_arm_desired_state")
+        )
+        closed = builder.AddSystem(ConstantVectorSource([other.fingers.closed]))
+        builder.Connect(
+            closed.get_output_port(), station.GetInputPort(f"{other.name}_gripper_position")
+        )
     diagram = AssemblyDiagram(builder, station, supervisor, systems)
     diagram.set_name(f"assembly_{scenario.furniture}")
     return diagram
@@ -146,7 +153,7 @@ class OnlineSelector:
     fewer updates. A walkout is deterministic given its state, so one per composition is the
     estimate. Its workers (one per held part, their simulators built) are made up front, so
     the selection time is the walkouts' alone. The walkouts run as the scenario's execution
-    does: its composer settings, arm gains and arm."""
+    does: its composer settings, robot and arm."""
 
     def __init__(self, scenario: Scenario, furniture, basis, plan, fidelity: str = "dynamic"):
         from ccb.diagrams.walkout import WalkoutConfig, WalkoutWorker
@@ -214,7 +221,7 @@ class Fault:
     def apply(self, diagram, context) -> None:
         """Inject the fault into the assembly's `context` (plant state and welds)."""
         station, plant = diagram.station, diagram.station.plant
-        arm = diagram.supervisor.settings.arm
+        arm = diagram.supervisor.kinematics.name
         plant_context = plant.GetMyMutableContextFromRoot(context)
         held = [weld.part for weld in station.welds.grasped(context)]
         X_WG = station.gripper_frame(arm).CalcPoseInWorld(plant_context)
@@ -223,7 +230,7 @@ class Fault:
             for p in held
         }
         if self.kind == "bump":
-            names = arm_joint_names(arm)
+            names = station.robot.arm(arm).joints
             m = self.magnitude
             dq = (
                 [m] * len(names)

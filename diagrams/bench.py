@@ -207,8 +207,6 @@ def _update_and_floor(scale: Scale) -> tuple[list[float], list[float], list[floa
     repetition (interleaved, so all three see the same load), at random configurations."""
     from pydrake.multibody.tree import JacobianWrtVariable
 
-    from ccb.models.baxter import baxter_control_plant, gripper_frame_name
-
     worker = WalkoutWorker(WalkoutConfig())
     kin, X_GF = worker.kinematics, worker.X_GF
     composition = Composition.parse("pos ◁ rot")
@@ -248,10 +246,10 @@ def _update_and_floor(scale: Scale) -> tuple[list[float], list[float], list[floa
         for q in qs:
             compiled.update(q, q, X_EF, tasks, Progress())
 
-    control, joints = baxter_control_plant(kin.side)
+    control = kin.plant
     control_context = control.CreateDefaultContext()
-    gripper, world = control.GetFrameByName(gripper_frame_name(kin.side)), control.world_frame()
-    index = [control.get_joint(j).position_start() for j in joints]
+    gripper, world = control.GetFrameByName(kin.arm.gripper), control.world_frame()
+    index = [control.GetJointByName(n).position_start() for n in kin.arm.joints]
     full = np.tile(control.GetPositions(control_context), (len(qs), 1))
     full[:, index] = qs
     p_GF = X_GF.translation()

@@ -37,13 +37,13 @@ from ccb.diagrams.scenario import Scenario
 from ccb.diagrams.station import (
     StationDiagram,
     _mine,
+    arm_positions,
     build_station,
     check_scenario,
 )
 from ccb.diagrams.walkout import connect_task
 from ccb.errors import ControllerError, ModelError
 from ccb.io import check_outputs
-from ccb.models.baxter import FINGER_OPEN, NEUTRAL_ARM_Q, SIDES, arm_joint_names
 from ccb.models.furniture import site_in_gripper
 from ccb.systems.composition import (
     STATUS_FIELDS,
@@ -60,12 +60,6 @@ def _positive_int(value, what: str) -> int:
     if not is_integer(value) or value < 1:
         raise ControllerError(f"{what} must be a positive integer, not {value!r}")
     return int(value)
-
-
-def _side(side) -> str:
-    if side not in SIDES:
-        raise ModelError(f"unknown arm side {side!r}; choose 'right' or 'left'")
-    return side
 
 
 def _compose_diagram(diagram, where: str) -> ComposeDiagram:
@@ -96,16 +90,15 @@ def build_compose_diagram(
     scenario: Scenario,
     composition: Composition,
     controllers: Mapping[str, Controller],
-    side: str = "right",
     meshcat=None,
 ) -> ComposeDiagram:
-    """The station of `scenario` with `composition` of `controllers` driving the `side` arm,
-    run by `scenario.composer`.
+    """The station of `scenario` with `composition` of `controllers` driving the scenario's
+    arm (`Scenario.arm`), run by `scenario.composer`.
 
-    The other arm holds Baxter's neutral pose and both grippers stay open.
+    Every other arm holds its neutral pose and every gripper stays open.
     """
     composition = Composition.parse(composition)
-    side = _side(side)
+    scenario = check_scenario(scenario, "build_compose_diagram") or Scenario()
     if not isinstance(controllers, Mapping) or not all(
         isinstance(c, Controller) for c in controllers.values()
     ):
@@ -115,7 +108,8 @@ def build_compose_diagram(
         raise ControllerError(f"no controller named {', '.join(map(repr, missing))}")
     builder = DiagramBuilder()
     station = builder.AddSystem(build_station(scenario, meshcat))
-    kinematics = ArmKinematics(side)
+    kinematics = ArmKinematics(station.robot, scenario.arm_description().name)
+    side = kinematics.name
     arm_state = station.GetOutputPort(f"{side}_arm_state")
     added = add_composition(
         builder, composition, controllers, kinematics, arm_state, settings=scenario.composer,
@@ -125,13 +119,17 @@ def build_compose_diagram(
     composer, systems = added.composer, added.controllers
     desired = station.GetInputPort(f"{side}_arm_desired_state")
     builder.Connect(composer.GetOutputPort("desired_state"), desired)
-    for other in SIDES:
-        if other != side:
-            hold = builder.AddSystem(ConstantVectorSource(np.r_[NEUTRAL_ARM_Q, np.zeros(7)]))
-            desired = station.GetInputPort(f"{other}_arm_desired_state")
+    for arm in station.robot.arms:
+        if arm.name != side:
+            hold = builder.AddSystem(
+                ConstantVectorSource(np.r_[arm.neutral, [0.0] * arm.num_joints])
+            )
+            desired = station.GetInputPort(f"{arm.name}_arm_desired_state")
             builder.Connect(hold.get_output_port(), desired)
-        grip = builder.AddSystem(ConstantVectorSource([FINGER_OPEN]))
-        builder.Connect(grip.get_output_port(), station.GetInputPort(f"{other}_gripper_position"))
+        grip = builder.AddSystem(ConstantVectorSource([arm.fingers.open]))
+        builder.Connect(
+            grip.get_output_port(), station.GetInputPort(f"{arm.name}_gripper_position")
+        )
     builder.ExportOutput(composer.GetOutputPort("status"), "status")
     builder.ExportOutput(arm_state, "arm_state")
     diagram = ComposeDiagram(builder, station, composer, systems, kinematics)
@@ -139,14 +137,15 @@ def build_compose_diagram(
     return diagram
 
 
-def put_in_hand(diagram: ComposeDiagram, context, part: str, q: np.ndarray, side="right"):
-    """Set the arm to q [rad], the part in the gripper at its grasp, and weld it there."""
+def put_in_hand(diagram: ComposeDiagram, context, part: str, q: np.ndarray):
+    """Set the driven arm to q [rad], the part in its gripper at its grasp, and weld it there."""
     diagram = _compose_diagram(diagram, "put_in_hand")
     station, plant = diagram.station, diagram.station.plant
     q = diagram.kinematics.joints(q, "q")
+    side = diagram.kinematics.name
     plant_context = _mine(plant, context)
-    for name, angle in zip(arm_joint_names(_side(side)), q, strict=True):
-        plant.GetJointByName(name).set_angle(plant_context, angle)
+    for joint, angle in zip(station.arm_joints(side), q, strict=True):
+        joint.set_angle(plant_context, angle)
     X_WG = station.gripper_frame(side).CalcPoseInWorld(plant_context)
     X_PG = station.frame(part, "grasp").GetFixedPoseInBodyFrame()
     plant.SetFreeBodyPose(plant_context, station.part_body(part), X_WG.multiply(X_PG.inverse()))
@@ -162,7 +161,7 @@ def in_collision(diagram: ComposeDiagram, context, depth: float = 1e-3) -> bool:
     return any(p.depth > depth for p in query.ComputePointPairPenetration())
 
 
-def sample_start(diagram, context, rng, part: str, side="right", tries: int = 500) -> np.ndarray:
+def sample_start(diagram, context, rng, part: str, tries: int = 500) -> np.ndarray:
     """A uniform arm configuration within the limits, collision-free with the part in hand."""
     kin = _compose_diagram(diagram, "sample_start").kinematics
     if not isinstance(rng, np.random.Generator):
@@ -170,7 +169,7 @@ def sample_start(diagram, context, rng, part: str, side="right", tries: int = 50
     tries = _positive_int(tries, "tries")
     for _ in range(tries):
         q = rng.uniform(kin.q_lo, kin.q_hi)
-        put_in_hand(diagram, context, part, q, side)
+        put_in_hand(diagram, context, part, q)
         if not in_collision(diagram, context):
             return q
     raise ModelError(f"no collision-free start with {part!r} in hand in {tries} samples")
@@ -311,7 +310,7 @@ def run_compose(
         visualizer.StartRecording(False)
     simulator.Initialize()
     result = run_until_done(diagram, simulator, steps)
-    q = station.GetOutputPort("right_arm_state").Eval(station.GetMyContextFromRoot(context))[:7]
+    q = arm_positions(station, station.GetMyContextFromRoot(context), diagram.kinematics.name)
     result.update(
         action=action,
         composition=composition.label,

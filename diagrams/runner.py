@@ -70,7 +70,6 @@ from ccb.estimators import (
     positive_int,
     probe_scheduler,
 )
-from ccb.models.baxter import NEUTRAL_ARM_Q
 from ccb.models.furniture import load_furniture
 from ccb.stats import Outcome
 
@@ -91,9 +90,14 @@ _local = threading.local()  # one cache per thread: a WalkoutWorker is not threa
 
 
 def config_record(config: WalkoutConfig) -> dict:
-    """`config` as a checkpoint header holds it: the furniture by name and fingerprint."""
-    spec = config.furniture
-    return {**asdict(config), "furniture": {"name": spec.name, "sha256": spec.fingerprint}}
+    """`config` as a checkpoint header holds it: the furniture and the robot by name and
+    fingerprint."""
+    spec, robot = config.furniture, config.robot
+    return {
+        **asdict(config),
+        "furniture": {"name": spec.name, "sha256": spec.fingerprint},
+        "robot": {"name": robot.name, "sha256": robot.fingerprint},
+    }
 
 
 def cached_worker(config: WalkoutConfig, basis_yaml: str | None = None) -> WalkoutWorker:
@@ -193,7 +197,7 @@ def run_walkouts(
     labels = [Composition.parse(c).label for c in compositions]
     if not labels or len(set(labels)) != len(labels):
         raise EstimatesError(f"need distinct compositions to run, got {labels}.")
-    start = _plain_start(start)
+    start = _plain_start(start, config.robot.arm(config.arm).num_joints)
     basis_yaml = None if basis is None or basis.hash == default_basis().hash else basis.to_yaml()
 
     items = [(label, i) for label in labels for i in range(n)]
@@ -230,14 +234,13 @@ def run_walkouts(
     return [done[item] for item in items]
 
 
-def _plain_start(start) -> Start | None:
+def _plain_start(start, dof: int) -> Start | None:
     """(q_start, q_goal, X_WT) as plain lists (picklable, JSON for the checkpoint header),
     checked: Drake ends the process on a non-finite joint position (a failed assertion is
     a SystemExit), and it takes any 4x4 as a pose, so a walkout from a non-rigid X_WT would
-    be silently meaningless."""
+    be silently meaningless. `dof`: the walkout arm's joints."""
     if start is None:
         return None
-    dof = len(NEUTRAL_ARM_Q)  # the walkout arm's joints
     try:
         q_start, q_goal, X_WT = start
         X = X_WT.GetAsMatrix4() if isinstance(X_WT, RigidTransform) else np.asarray(X_WT, float)
@@ -539,8 +542,8 @@ def run_estimate(
 ) -> EstimateTable:
     """The estimate table `request` asks for (see `EstimateRequest`), from the walkouts of
     `run_walkouts` with its executors and checkpoints. ``basis`` None is the default basis.
-    The walkouts run as `scenario` executes (`WalkoutConfig.from_scenario`: its composer,
-    arm gains, arm and walkout settings; None: the defaults); the request's furniture path,
+    The walkouts run as `scenario` executes (`WalkoutConfig.from_scenario`: its composer
+    settings, robot, arm and walkout settings; None: the defaults); the request's furniture path,
     else the scenario's, finds the piece. The workers receive its spec, not its name."""
     if not isinstance(request, EstimateRequest):
         raise EstimatesError(f"run_estimate takes an EstimateRequest, not {request!r}.")
@@ -575,4 +578,5 @@ def run_estimate(
         basis, r.action, results, method=method, fidelity=config.fidelity, steps=config.steps,
         seed=seed, starts=starts if starts == "uniform" else f"{starts} ±{ready_noise:g} rad",
         time_step=config.time_step if config.fidelity == "dynamic" else None,
+        robot=f"{config.robot.name}/{config.arm}",
     )  # fmt: skip

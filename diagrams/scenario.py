@@ -5,6 +5,7 @@ files over 1 MiB), then typed by `yaml_load_typed`; `Scenario.validate` checks e
 type and range, whether the scenario came from YAML or from Python.
 """
 
+import copy
 import dataclasses as dc
 import math
 import os
@@ -17,8 +18,15 @@ from pydrake.multibody.plant import MultibodyPlantConfig
 from ccb.checks import is_integer, is_real
 from ccb.errors import ControllerError, ModelError, ScenarioError
 from ccb.io import MAX_YAML_BYTES, load_yaml
-from ccb.models.baxter import ARM_KD, ARM_KP
 from ccb.models.furniture import furniture_names
+from ccb.models.robot import (
+    DEFAULT_ROBOT,
+    ArmDescription,
+    Placement,
+    RobotDescription,
+    Workspace,
+    load_robot,
+)
 from ccb.settings import (
     MAX_STEPS_PER_UPDATE,
     ComposerSettings,
@@ -26,7 +34,7 @@ from ccb.settings import (
     WalkoutSettings,
 )
 
-MAX_DISTANCE = 10.0  # [m] of any position or length from Baxter's base: the station's size
+MAX_DISTANCE = 10.0  # [m] of any position or length from the robot's base: the station's size
 MAX_YAW = 4 * math.pi  # [rad] of a yaw bound
 MAX_TRIES = 10_000  # placement draws per part: the worst case is a few seconds per restart
 MAX_SEED = 2**64 - 1
@@ -40,40 +48,22 @@ def _default_plant_config() -> MultibodyPlantConfig:
 
 
 @dc.dataclass
-class Placement:
-    """Bounds of the constrained random placement of parts on the work table (world frame)."""
-
-    # Bounds of each free part's grasp point [m] and yaw [rad], and the disc [m] in which the
-    # right gripper reaches it top-down (measured by IK at 0.9-1.07 m above the floor).
-    x: list[float] = dc.field(default_factory=lambda: [0.45, 0.75])
-    y: list[float] = dc.field(default_factory=lambda: [-0.75, -0.10])
-    reach_center: list[float] = dc.field(default_factory=lambda: [0.0, -0.3])
-    reach_radius: float = 0.80
-    yaw: list[float] = dc.field(default_factory=lambda: [-math.pi, math.pi])
-    # Bounds of a jig part's origin [m] and yaw [rad], so that all its sites stay in reach.
-    jig_x: list[float] = dc.field(default_factory=lambda: [0.59, 0.60])
-    jig_y: list[float] = dc.field(default_factory=lambda: [-0.22, -0.18])
-    jig_yaw: list[float] = dc.field(default_factory=lambda: [-0.05, 0.05])
-    clearance: float = 0.03  # [m] kept free between part footprints
-    max_tries: int = 2000  # rejection-sampling budget for one station, at most MAX_TRIES
-
-
-@dc.dataclass
 class Scenario:
-    """Everything a station is built from. Fields mirror the YAML keys."""
+    """Everything a station is built from. Fields mirror the YAML keys.
+
+    The work table and the placement default to the arm's workspace in the robot's
+    description (`workspace`); a YAML file's `placement` keys override that arm's."""
 
     seed: int = 0
+    robot: str = DEFAULT_ROBOT  # a shipped robot (`robot_names`) or a description YAML
+    arm: str = ""  # the arm that assembles, walks out and composes; "": the robot's first
     furniture: str = "swivel_chair"  # a piece on the furniture path (`furniture_dirs`)
     # Directories searched for pieces after the shipped ones (the CLI's --furniture-path).
     furniture_path: list[str] = dc.field(default_factory=list)
     plant_config: MultibodyPlantConfig = dc.field(default_factory=_default_plant_config)
-    arm_kp: float = ARM_KP  # [N m / rad] implicit PD stiffness of every arm joint
-    arm_kd: float = ARM_KD  # [N m s / rad]
-    gripper_kp: float = 200.0  # [N / m]
-    gripper_kd: float = 10.0  # [N s / m]
-    work_table_height: float = 0.76  # [m] of the table's upper surface above the floor
-    work_table_x: float = 0.66  # [m] of the table's centre in front of Baxter
-    placement: Placement = dc.field(default_factory=Placement)
+    work_table_height: float | None = None  # [m] of the table's surface; None: the arm's
+    work_table_x: float | None = None  # [m] of the table's centre; None: the arm's
+    placement: Placement | None = None  # None: the arm's workspace's
     composer: ComposerSettings = dc.field(default_factory=ComposerSettings)  # every composition
     supervisor: SupervisorSettings = dc.field(default_factory=SupervisorSettings)
     walkout: WalkoutSettings = dc.field(default_factory=WalkoutSettings)  # the estimates'
@@ -113,17 +103,12 @@ class Scenario:
                 settings.validate()
             except ControllerError as e:
                 raise ScenarioError(f"the scenario's {name} settings: {e}") from None
-        if self.supervisor.arm != "right":  # the placement bounds are the right arm's reach
-            raise ScenarioError(
-                f"the station places the parts in the right arm's reach, so the supervisor's "
-                f"arm must be right, not {self.supervisor.arm!r}"
-            )
+        self.arm_description()  # the robot loads and has the arm
         self._validate_plant_config()
-        for name in ("arm_kp", "arm_kd", "gripper_kp", "gripper_kd"):
-            _number(getattr(self, name), name, low=0.0, open_low=True)
-        _number(self.work_table_height, "work_table_height", 0.0, True, MAX_DISTANCE, " m")
-        _number(self.work_table_x, "work_table_x", -MAX_DISTANCE, False, MAX_DISTANCE, " m")
-        p = self.placement
+        w = self.workspace()
+        _number(w.work_table_height, "work_table_height", 0.0, True, MAX_DISTANCE, " m")
+        _number(w.work_table_x, "work_table_x", -MAX_DISTANCE, False, MAX_DISTANCE, " m")
+        p = w.placement
         if not isinstance(p, Placement):
             raise ScenarioError(f"placement must be a Placement, not {type(p).__name__}")
         for name in ("x", "y", "jig_x", "jig_y"):
@@ -144,6 +129,36 @@ class Scenario:
                 f"not {_show(p.max_tries)}"
             )
         return self
+
+    def robot_description(self) -> RobotDescription:
+        """The robot's description (`load_robot`), or a ScenarioError saying why not."""
+        if not isinstance(self.robot, str):
+            raise ScenarioError(f"robot must be a name or a YAML file, not {_show(self.robot)}")
+        try:
+            return load_robot(self.robot)
+        except ModelError as e:
+            raise ScenarioError(str(e)) from None
+
+    def arm_description(self) -> ArmDescription:
+        """The description of the arm that works (`arm`, or the robot's first)."""
+        if not isinstance(self.arm, str):
+            raise ScenarioError(f"arm must be an arm's name, not {_show(self.arm)}")
+        try:
+            return self.robot_description().arm(self.arm)
+        except ModelError as e:
+            raise ScenarioError(str(e)) from None
+
+    def workspace(self) -> Workspace:
+        """The arm's workspace with this scenario's work table and placement, where set."""
+        w = self.arm_description().workspace
+        return Workspace(
+            work_table_x=w.work_table_x if self.work_table_x is None else self.work_table_x,
+            work_table_height=(
+                w.work_table_height if self.work_table_height is None else self.work_table_height
+            ),
+            work_table_size=list(w.work_table_size),
+            placement=w.placement if self.placement is None else self.placement,
+        )
 
     def _validate_plant_config(self) -> None:
         config = self.plant_config
@@ -247,6 +262,21 @@ def _scenario_text(path: Path) -> str:
         raise ScenarioError("the scenario YAML is malformed: it is not UTF-8 text") from None
 
 
+def _defaults(raw) -> Scenario:
+    """The defaults a scenario's YAML is read over: its robot's and arm's workspace, so that
+    `placement` keys override that arm's placement, not another's."""
+    defaults = Scenario()
+    if isinstance(raw, dict) and isinstance(raw.get("robot", ""), str):
+        defaults.robot = raw.get("robot") or DEFAULT_ROBOT
+        defaults.arm = raw.get("arm") if isinstance(raw.get("arm"), str) else ""
+        try:
+            placement = defaults.arm_description().workspace.placement
+        except ScenarioError:
+            return Scenario()  # validate() names the bad robot or arm
+        defaults.placement = copy.deepcopy(placement)
+    return defaults
+
+
 def load_scenario(path: str | Path | None = None, *, data: str | None = None, **overrides):
     """Load a Scenario from a YAML file or string (missing keys keep their defaults).
 
@@ -266,13 +296,15 @@ def load_scenario(path: str | Path | None = None, *, data: str | None = None, **
             raw = load_yaml(data, _YamlError, "it")  # aliases, duplicate keys, depth, size
         except _YamlError as e:
             raise ScenarioError(f"the scenario YAML is malformed: {e}") from None
+        if isinstance(raw, dict):  # the robot and arm decide the placement's defaults
+            raw.update({k: overrides[k] for k in ("robot", "arm") if overrides.get(k) is not None})
         if isinstance(raw, dict) and not isinstance(raw.get("furniture_path", []), list):
             raise ScenarioError(  # yaml_load_typed would read a string as its characters
                 "the scenario's furniture_path must be a list of directories, "
                 f"not {_show(raw['furniture_path'])}"
             )
         try:
-            scenario = yaml_load_typed(schema=Scenario, data=data, defaults=Scenario())
+            scenario = yaml_load_typed(schema=Scenario, data=data, defaults=_defaults(raw))
         except Exception as e:  # yaml_load_typed raises RuntimeError/TypeError/yaml errors
             first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             raise ScenarioError(f"the scenario YAML is malformed: {first}") from None

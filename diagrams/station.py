@@ -1,12 +1,13 @@
-"""The station: Baxter, the work table and one piece of furniture in a discrete SAP plant.
+"""The station: a robot, the work table and one piece of furniture in a discrete SAP plant.
 
-`build_station(scenario)` returns a `Station`, a Diagram with named ports:
+`build_station(scenario)` returns a `Station`, a Diagram with named ports, per arm <arm> of
+the scenario's robot description (Baxter: right and left; the Panda: panda):
 
 inputs
-  right_arm_desired_state, left_arm_desired_state   [q (7) rad, v (7) rad/s], s0..w2
-  right_gripper_position, left_gripper_position     finger opening [m], 0 closed .. 0.0208 open
+  <arm>_arm_desired_state    [q (n) rad, v (n) rad/s], the arm's joints base to tip
+  <arm>_gripper_position     finger opening [m], the description's closed .. open
 outputs
-  right_arm_state, left_arm_state                   measured [q, v], s0..w2
+  <arm>_arm_state            measured [q, v]
   plant_state, body_poses, query_object, contact_results
 
 The grasp and connection welds are declared before Finalize, at canonical offsets, and
@@ -37,28 +38,17 @@ from ccb.checks import is_finite
 from ccb.diagrams.scenario import Scenario
 from ccb.errors import ControllerError, ModelError, ScenarioError
 from ccb.io import check_outputs
-from ccb.models.baxter import (
-    FINGER_OPEN,
-    NEUTRAL_ARM_Q,
-    SIDES,
-    add_baxter,
-    arm_joint_names,
-    filter_robot_collisions,
-    finger_joint_names,
-    gripper_frame_name,
-)
 from ccb.models.furniture import (
-    WORK_TABLE_URL,
     FurnitureSpec,
     add_furniture,
     load_furniture,
     make_parser,
+    work_table_sdf,
 )
+from ccb.models.robot import RobotDescription
+from ccb.models.robot_plant import add_robot, filter_robot_collisions
 
 LIMIT_SLACK = 1e-6  # [rad] a held pose may lie this far outside a joint limit
-
-# [m] half extents (x, y) of the work table's top in models/scene/work_table.sdf.
-WORK_TABLE_HALF_EXTENTS = (0.4, 0.9)
 
 
 def _context(context, what: str = "a station context"):
@@ -92,7 +82,7 @@ class Weld:
 
 @dataclass(frozen=True)
 class GraspWeld:
-    """The weld of the `side` gripper holding `part`."""
+    """The weld of the `side` arm's gripper holding `part`."""
 
     side: str
     part: str
@@ -198,14 +188,15 @@ class Welds:
 
 
 class Station(Diagram):
-    """The station diagram, with handles on its plant, models, furniture and welds."""
+    """The station diagram, with handles on its plant, robot, furniture and welds."""
 
-    def __init__(self, builder: DiagramBuilder, plant, scene_graph, baxter, parts, spec, welds):
+    def __init__(self, builder, plant, scene_graph, robot, robot_instance, parts, spec, welds):
         super().__init__()
         builder.BuildInto(self)
         self.plant = plant
         self.scene_graph = scene_graph
-        self.baxter = baxter  # ModelInstanceIndex
+        self.robot: RobotDescription = robot
+        self.robot_instance = robot_instance  # ModelInstanceIndex
         self.parts = parts  # part name -> ModelInstanceIndex
         self.spec: FurnitureSpec = spec
         self.welds: Welds = welds
@@ -231,9 +222,15 @@ class Station(Diagram):
             raise ModelError(f"part {part!r} has no frame {name!r}")
         return self.plant.GetFrameByName(name, self.parts[part])
 
-    def gripper_frame(self, side: str = "right"):
-        """The `side` gripper's tool frame on Baxter, where grasps are welded."""
-        return self.plant.GetFrameByName(gripper_frame_name(side), self.baxter)
+    def gripper_frame(self, arm: str | None = None):
+        """The gripper frame G of `arm` (None: the robot's first), where grasps are welded."""
+        return self.plant.GetFrameByName(self.robot.arm(arm).gripper, self.robot_instance)
+
+    def arm_joints(self, arm: str | None = None) -> list:
+        """The joints of `arm` (None: the robot's first), base to tip."""
+        return [
+            self.plant.GetJointByName(n, self.robot_instance) for n in self.robot.arm(arm).joints
+        ]
 
 
 class StationDiagram(Diagram):
@@ -258,33 +255,27 @@ def build_station(scenario: Scenario | None = None, meshcat=None) -> Station:
         raise ScenarioError(f"meshcat must be a pydrake Meshcat or None, not {meshcat!r}")
     scenario = (check_scenario(scenario, "build_station") or Scenario()).validate()
     spec = load_furniture(scenario.furniture, scenario.furniture_path)
+    robot, workspace = scenario.robot_description(), scenario.workspace()
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
     parser = make_parser(plant)
-    baxter = add_baxter(
-        plant,
-        parser,
-        scenario.arm_kp,
-        scenario.arm_kd,
-        scenario.gripper_kp,
-        scenario.gripper_kd,
-    )
-    (table,) = parser.AddModels(url=WORK_TABLE_URL)
-    X_WT = RigidTransform([scenario.work_table_x, 0.0, scenario.work_table_height])
+    robot_instance = add_robot(plant, parser, robot)
+    (table,) = parser.AddModelsFromString(work_table_sdf(workspace.work_table_size), "sdf")
+    X_WT = RigidTransform([workspace.work_table_x, 0.0, workspace.work_table_height])
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("work_table", table), X_WT)
     parts = add_furniture(plant, parser, spec)
     _place_parts(plant, parts, spec, scenario)
-    welds = _declare_welds(plant, baxter, parts, spec)
+    welds = _declare_welds(plant, robot, robot_instance, parts, spec)
     plant.Finalize()
-    filter_robot_collisions(plant, scene_graph, baxter)
-    _export_ports(builder, plant, baxter)
+    filter_robot_collisions(plant, scene_graph, robot_instance, robot)
+    _export_ports(builder, plant, robot, robot_instance)
     if meshcat is not None:
         # 25 frames/s keeps a recording of a whole assembly near 10 MB.
         params = MeshcatVisualizerParams(
             role=Role.kIllustration, prefix="visual", publish_period=0.04
         )
         MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params)
-    station = Station(builder, plant, scene_graph, baxter, parts, spec, welds)
+    station = Station(builder, plant, scene_graph, robot, robot_instance, parts, spec, welds)
     station.set_name(f"station_{spec.name}")
     return station
 
@@ -316,15 +307,13 @@ def _pair(value) -> tuple[float, float] | None:
     return (float(a), float(b)) if is_finite(a) and is_finite(b) else None
 
 
-def _check_placement(spec: FurnitureSpec, scenario: Scenario, half_table: np.ndarray) -> None:
+def _check_placement(spec: FurnitureSpec, scenario: Scenario, w, half_table: np.ndarray) -> None:
     """Raise ScenarioError when the placement bounds are malformed (not finite [low, high],
     a bad reach disc, clearance or budget) or plainly impossible: the free parts' region
     misses the reach disc, a part is wider than the table, or the footprints with their
     clearance cover more area than the table (the discs of radius r + clearance / 2 are
     disjoint and lie on the table grown by clearance / 2)."""
-    if not isinstance(scenario, Scenario):
-        check_scenario(scenario, "a placement")
-    p = scenario.placement
+    p = w.placement
     for name in ("x", "y", "yaw", "jig_x", "jig_y", "jig_yaw"):
         lo_hi = _pair(getattr(p, name))
         if lo_hi is None or not lo_hi[0] <= lo_hi[1]:
@@ -344,8 +333,8 @@ def _check_placement(spec: FurnitureSpec, scenario: Scenario, half_table: np.nda
     if isinstance(tries, bool) or not isinstance(tries, numbers.Integral) or tries < 1:
         raise ScenarioError(f"placement.max_tries must be a positive integer, not {tries!r}")
     for name in ("work_table_x", "work_table_height"):
-        if not is_finite(getattr(scenario, name)):
-            raise ScenarioError(f"{name} must be a finite number, not {getattr(scenario, name)!r}")
+        if not is_finite(getattr(w, name)):
+            raise ScenarioError(f"{name} must be a finite number, not {getattr(w, name)!r}")
     if half_table.shape != (2,) or not (np.isfinite(half_table).all() and (half_table > 0).all()):
         raise ScenarioError(f"the table's half extents must be positive, not {half_table.tolist()}")
     seed = scenario.seed
@@ -370,7 +359,7 @@ def sample_placement(
     spec: FurnitureSpec,
     scenario: Scenario,
     anchors: dict[str, np.ndarray] | None = None,
-    table_half_extents=WORK_TABLE_HALF_EXTENTS,
+    table_half_extents=None,
 ) -> dict[str, RigidTransform]:
     """Seeded, collision-free planar poses X_WP of every part on the work table.
 
@@ -380,19 +369,26 @@ def sample_placement(
     uniform in its range. A sample is rejected when its footprint circle
     leaves the work table or comes within `clearance` of one already placed. Parts rest with
     their part frame `rest_height` above the table surface. Interchangeable parts
-    (`FurnitureSpec.interchangeable`) are then labelled by distance to the first jig.
+    (`FurnitureSpec.interchangeable`) are then labelled by distance to the first jig. The
+    work table and the bounds are the scenario's workspace (`Scenario.workspace`);
+    `table_half_extents` [m] overrides the table's.
     """
+    if not isinstance(scenario, Scenario):
+        check_scenario(scenario, "a placement")
+    w = scenario.workspace()
+    if table_half_extents is None:
+        table_half_extents = [v / 2 for v in w.work_table_size]
     try:
         half_table = np.asarray(table_half_extents, dtype=float)
     except (TypeError, ValueError):
         raise ScenarioError(f"bad table half extents {table_half_extents!r}") from None
-    _check_placement(spec, scenario, half_table)
+    _check_placement(spec, scenario, w, half_table)
     rng = np.random.default_rng(scenario.seed)
-    p = scenario.placement
+    p = w.placement
     anchors = anchors or {}
     budget = PLACEMENT_DRAWS
     for _ in range(PLACEMENT_RESTARTS):  # a crowded draw starts over, from the same stream
-        poses, draws = _place_all(spec, scenario, rng, anchors, half_table, budget)
+        poses, draws = _place_all(spec, w, rng, anchors, half_table, budget)
         budget -= draws
         if poses is not None:
             break
@@ -416,12 +412,12 @@ def sample_placement(
     return poses
 
 
-def _place_all(spec, scenario, rng, anchors, half_table, budget: int):
-    """One draw of every part's pose (see `sample_placement`), in at most `budget` draws of
-    a part's pose: (the poses, or None if one does not fit; the draws made)."""
-    p = scenario.placement
+def _place_all(spec, w, rng, anchors, half_table, budget: int):
+    """One draw of every part's pose (see `sample_placement`) in workspace `w`, in at most
+    `budget` draws of a part's pose: (the poses, or None if one does not fit; the draws)."""
+    p = w.placement
     draws = 0
-    table_xy = np.array([scenario.work_table_x, 0.0])
+    table_xy = np.array([w.work_table_x, 0.0])
     placed: list[tuple[np.ndarray, float]] = []
     poses = {}
     for part in spec.parts:
@@ -444,7 +440,7 @@ def _place_all(spec, scenario, rng, anchors, half_table, budget: int):
         else:
             return None, draws
         placed.append((xy, r))
-        z = scenario.work_table_height + part.rest_height
+        z = w.work_table_height + part.rest_height
         poses[part.name] = RigidTransform(RollPitchYaw(0, 0, yaw), [xy[0], xy[1], z])
     return poses, draws
 
@@ -471,20 +467,19 @@ def _place_parts(plant, parts, spec: FurnitureSpec, scenario: Scenario) -> None:
             plant.SetDefaultFloatingBaseBodyPose(body, X_WP)
 
 
-def _declare_welds(plant, baxter, parts, spec: FurnitureSpec) -> Welds:
-    """One weld per (gripper, free part) grasp and one per connection, at canonical offsets."""
+def _declare_welds(plant, robot, robot_instance, parts, spec: FurnitureSpec) -> Welds:
+    """One weld per (arm's gripper, free part) grasp and one per connection, at canonical
+    offsets."""
 
     def body_and_pose(frame):
         return frame.body(), frame.GetFixedPoseInBodyFrame()
 
     welds = {}
-    for side in SIDES:
-        gripper = _pose_on_moving_body(
-            plant, plant.GetFrameByName(gripper_frame_name(side), baxter)
-        )
+    for arm in robot.arms:
+        gripper = _pose_on_moving_body(plant, plant.GetFrameByName(arm.gripper, robot_instance))
         for part in spec.free_parts:
             grasp = plant.GetFrameByName("grasp", parts[part.name])
-            name = Welds.grasp_name(side, part.name)
+            name = Welds.grasp_name(arm.name, part.name)
             welds[name] = Weld(name, plant.AddWeldConstraint(*gripper, *body_and_pose(grasp)))
     for c in spec.connections:
         target = plant.GetFrameByName(c.target_site, parts[c.target])
@@ -499,8 +494,9 @@ def _declare_welds(plant, baxter, parts, spec: FurnitureSpec) -> Welds:
 def _pose_on_moving_body(plant, frame):
     """(body, X_BF): `frame` expressed on the nearest body up its chain of weld joints.
 
-    SAP sizes a weld constraint's near-rigid stiffness from the bodies' masses; on the
-    0.1 g `right_gripper` body it sags by millimetres under a part, on the wrist it does not.
+    SAP sizes a weld constraint's near-rigid stiffness from the bodies' masses; on a light
+    tool-frame body (Baxter's 0.1 g gripper link) it sags by millimetres under a part, on the
+    wrist it does not.
     """
     from pydrake.multibody.tree import WeldJoint
 
@@ -516,30 +512,36 @@ def _pose_on_moving_body(plant, frame):
     return body, X_BF
 
 
-def _export_ports(builder: DiagramBuilder, plant, baxter) -> None:
+def _export_ports(builder: DiagramBuilder, plant, robot, robot_instance) -> None:
     """Map the per-arm ports onto the plant's desired-state and state vectors."""
-    actuated = [plant.get_joint_actuator(i).joint() for i in plant.GetJointActuatorIndices(baxter)]
+    actuated = [
+        plant.get_joint_actuator(i).joint() for i in plant.GetJointActuatorIndices(robot_instance)
+    ]
     n_act = len(actuated)
-    inputs = [(side, arm_joint_names(side)) for side in SIDES]
-    # Multiplexed input u = [right q, right v, left q, left v, right opening, left opening].
-    mux = builder.AddSystem(Multiplexer([14, 14, 1, 1]))
-    D = np.zeros((2 * n_act, 30))
+    arms = robot.arms
+    sizes = [2 * a.num_joints for a in arms]
+    # Multiplexed input u = [each arm's q, v; then each arm's finger opening].
+    mux = builder.AddSystem(Multiplexer(sizes + [1] * len(arms)))
+    starts = np.cumsum([0] + sizes)
+    D = np.zeros((2 * n_act, int(starts[-1]) + len(arms)))
     for k, joint in enumerate(actuated):
-        for s, (side, names) in enumerate(inputs):
-            if joint.name() in names:
-                j = names.index(joint.name())
-                D[k, 14 * s + j] = 1.0  # q_d
-                D[n_act + k, 14 * s + 7 + j] = 1.0  # v_d
-            for finger, sign in zip(finger_joint_names(side), (1.0, -1.0), strict=True):
+        for s, arm in enumerate(arms):
+            if joint.name() in arm.joints:
+                j = arm.joints.index(joint.name())
+                D[k, starts[s] + j] = 1.0  # q_d
+                D[n_act + k, starts[s] + arm.num_joints + j] = 1.0  # v_d
+            f = arm.fingers
+            for finger, sign in zip(f.joints, f.signs, strict=True):
                 if joint.name() == finger:
-                    D[k, 28 + s] = sign  # opening -> (+w, -w), the URDF's mimic
+                    D[k, starts[-1] + s] = sign  # the opening -> each finger's travel
     gain = builder.AddSystem(MatrixGain(D))
     builder.Connect(mux.get_output_port(), gain.get_input_port())
-    builder.Connect(gain.get_output_port(), plant.get_desired_state_input_port(baxter))
-    for s, side in enumerate(SIDES):
+    builder.Connect(gain.get_output_port(), plant.get_desired_state_input_port(robot_instance))
+    for s, arm in enumerate(arms):
+        side = arm.name
         builder.ExportInput(mux.get_input_port(s), f"{side}_arm_desired_state")
-        builder.ExportInput(mux.get_input_port(2 + s), f"{side}_gripper_position")
-        joints = [plant.GetJointByName(n, baxter).index() for n in arm_joint_names(side)]
+        builder.ExportInput(mux.get_input_port(len(arms) + s), f"{side}_gripper_position")
+        joints = [plant.GetJointByName(n, robot_instance).index() for n in arm.joints]
         selector = builder.AddSystem(MatrixGain(plant.MakeStateSelectorMatrix(joints)))
         selector.set_name(f"{side}_arm_state_selector")
         builder.Connect(plant.get_state_output_port(), selector.get_input_port())
@@ -571,43 +573,62 @@ def _station_context(station, context, where: str):
         ) from None
 
 
-def hold_inputs(station: Station, context, q_right=None, q_left=None, opening=FINGER_OPEN):
-    """Fix every station input so that both arms hold a pose and the grippers an opening.
+def hold_inputs(station: Station, context, q: dict | None = None, opening: float | None = None):
+    """Fix every station input so that each arm holds a pose and each gripper an opening.
 
-    q_right, q_left: 7 finite joint angles [rad] each (None: Baxter's neutral pose);
-    opening [m] in [0, FINGER_OPEN]. Anything else is a typed error (Drake would abort)."""
+    q: arm name -> its finite joint angles [rad], within its limits (an arm left out holds
+    its neutral pose); opening [m] within every gripper's [closed, open] (None: open).
+    Anything else is a typed error (Drake would abort)."""
     _station_context(station, context, "hold_inputs")
-    if not (is_finite(opening) and 0 <= opening <= FINGER_OPEN):
+    q = {} if q is None else q
+    if not isinstance(q, dict) or set(q) - set(station.robot.arm_names):
         raise ControllerError(
-            f"the gripper opening must be in [0, {FINGER_OPEN}] m, not {opening!r}"
+            f"q maps arm names ({', '.join(station.robot.arm_names)}) to angles, not {q!r}"
         )
     held = []
-    for side, q in (("right", q_right), ("left", q_left)):
+    for arm in station.robot.arms:
+        f = arm.fingers
+        width = f.open if opening is None else opening
+        if not (is_finite(width) and f.closed <= width <= f.open):
+            raise ControllerError(
+                f"the {arm.name} gripper's opening must be in [{f.closed}, {f.open}] m, "
+                f"not {width!r}"
+            )
+        angles = q.get(arm.name)
+        n = arm.num_joints
         try:
-            q = np.array(NEUTRAL_ARM_Q if q is None else q, dtype=float)
+            angles = np.array(arm.neutral if angles is None else angles, dtype=float)
         except (TypeError, ValueError):
-            raise ControllerError(f"q_{side} must be 7 joint angles [rad], not {q!r}") from None
-        if q.shape != (7,) or not np.isfinite(q).all():
-            raise ControllerError(f"q_{side} must be 7 finite joint angles [rad], not {q.tolist()}")
-        joints = [station.plant.GetJointByName(n, station.baxter) for n in arm_joint_names(side)]
+            raise ControllerError(
+                f"the {arm.name} arm's pose must be {n} joint angles [rad], not {angles!r}"
+            ) from None
+        if angles.shape != (n,) or not np.isfinite(angles).all():
+            raise ControllerError(
+                f"the {arm.name} arm's pose must be {n} finite joint angles [rad], "
+                f"not {angles.tolist()}"
+            )
+        joints = station.arm_joints(arm.name)
         lo = np.array([j.position_lower_limit() for j in joints]) - LIMIT_SLACK
         hi = np.array([j.position_upper_limit() for j in joints]) + LIMIT_SLACK
-        if not np.all((lo <= q) & (q <= hi)):
+        if not np.all((lo <= angles) & (angles <= hi)):
             raise ControllerError(
-                f"q_{side} must be within the {side} arm's joint limits, not {q.tolist()}"
+                f"the {arm.name} arm's pose must be within its joint limits, not {angles.tolist()}"
             )
-        held.append((side, q))
-    for side, q in held:
-        station.GetInputPort(f"{side}_arm_desired_state").FixValue(context, np.r_[q, 0 * q])
-        station.GetInputPort(f"{side}_gripper_position").FixValue(context, [float(opening)])
+        held.append((arm.name, angles, float(width)))
+    for name, angles, width in held:
+        station.GetInputPort(f"{name}_arm_desired_state").FixValue(
+            context, np.r_[angles, 0 * angles]
+        )
+        station.GetInputPort(f"{name}_gripper_position").FixValue(context, [width])
 
 
-def arm_positions(station: Station, context, side: str = "right") -> np.ndarray:
-    """Measured arm joint angles [rad], s0..w2."""
+def arm_positions(station: Station, context, arm: str | None = None) -> np.ndarray:
+    """Measured joint angles [rad] of `arm` (None: the robot's first), base to tip."""
     _station_context(station, context, "arm_positions")
-    if side not in SIDES:
-        raise ModelError(f"unknown arm side {side!r}; choose 'right' or 'left'")
-    return station.GetOutputPort(f"{side}_arm_state").Eval(context)[:7].copy()
+    n = station.robot.arm(arm).num_joints
+    return (
+        station.GetOutputPort(f"{station.robot.arm(arm).name}_arm_state").Eval(context)[:n].copy()
+    )
 
 
 def station_report(station: Station, context) -> dict:
@@ -639,6 +660,7 @@ def station_report(station: Station, context) -> dict:
         }
     return {
         "furniture": station.spec.name,
+        "robot": station.robot.name,
         "bodies": [plant.get_body(BodyIndex(i)).name() for i in range(plant.num_bodies())],
         "parts": parts,
         "welds": list(station.welds.names),
@@ -646,7 +668,7 @@ def station_report(station: Station, context) -> dict:
 
 
 def run_station(scenario: Scenario, duration: float = 2.0, record=None) -> dict:
-    """Build the station, hold both arms still for `duration` [s], optionally record it."""
+    """Build the station, hold every arm still for `duration` [s], optionally record it."""
     import time
 
     from pydrake.systems.analysis import Simulator
@@ -675,14 +697,16 @@ def run_station(scenario: Scenario, duration: float = 2.0, record=None) -> dict:
     sim_wall_s = time.perf_counter() - started
     dt = scenario.plant_config.time_step
     report = station_report(station, context)
-    q = {side: arm_positions(station, context, side) for side in SIDES}
+    q = {arm.name: arm_positions(station, context, arm.name) for arm in station.robot.arms}
     report.update(
         scenario={"seed": scenario.seed, "time_step": dt},
         build_s=build_s,
         duration_s=duration,
         sim_wall_s=sim_wall_s,
         step_us=1e6 * sim_wall_s / max(1, round(duration / dt)),
-        arm_hold_error_rad=max(float(np.abs(q[s] - NEUTRAL_ARM_Q).max()) for s in SIDES),
+        arm_hold_error_rad=max(
+            float(np.abs(q[a.name] - a.neutral).max()) for a in station.robot.arms
+        ),
     )
     if record:
         report["recording"] = str(record)

@@ -5,8 +5,8 @@ table is drawn from it (`ccb.diagrams.scenario.Scenario.seed`), so a trial is re
 its seed alone and a resumed run draws the same scenes as an uninterrupted one.
 
 The results file is a `ccb.io.RunLog`: a header naming the run (furniture and its
-fingerprint, seed, trials, method, retry, bump, the basis, the scenario's fingerprint and the
-estimates used), then one line per trial, written, flushed
+fingerprint, seed, trials, method, retry, bump, the basis, the robot's arm and fingerprint,
+the scenario's fingerprint and the estimates used), then one line per trial, written, flushed
 and fsynced as soon as the trial ends, by the one process that holds it locked. `resume=True`
 keeps the trials the file holds and runs only the missing seeds; a file of another run, or a
 trial that is not one of this run's, is refused.
@@ -33,7 +33,7 @@ from ccb.pddl import plan as pddl_plan
 METHODS = ("estimates", "online")
 RETRIES = ("same", "next")
 MAX_TRIALS = 100_000  # far above any real run (the paper ran 10 and 6)
-RESULTS_FORMAT = "ccb-assembly-trials/3"  # 2: run ids; 3: the furniture by fingerprint
+RESULTS_FORMAT = "ccb-assembly-trials/4"  # 2: run ids; 3: the furniture; 4: the robot
 
 
 def run_trials(
@@ -54,6 +54,8 @@ def run_trials(
     furniture_path: Iterable[str | os.PathLike] = (),
     basis: CausalControlBasis | None = None,
     scenario: str | os.PathLike | None = None,
+    robot: str | None = None,
+    arm: str | None = None,
 ) -> dict:
     """Run `trials` assemblies of `furniture`, trial k with scenario seed `seed + k`.
 
@@ -61,7 +63,8 @@ def run_trials(
     `furniture` names a piece on `furniture_path` (`ccb.models.furniture.furniture_dirs`);
     `basis` plans, selects and executes (None: the shipped one). `scenario`: a scenario
     YAML file every trial is built from (None: the defaults), its furniture and seed set
-    per trial; `retry` (None: the scenario's supervisor's) overrides its supervisor's.
+    per trial; `robot` and `arm` (None: the scenario's) override its robot and arm, and
+    `retry` (None: the scenario's supervisor's) its supervisor's.
     `estimates_paths`: estimate tables (else the shipped ones), checked against the basis.
     `method`: "estimates" selects each connect action's composition by a lookup in them;
     "online" by walkouts of every composition from the current state, at each connect
@@ -90,7 +93,9 @@ def run_trials(
     if not (isinstance(bump, int | float) and math.isfinite(bump) and bump >= 0):
         raise ExecutionError(f"the bump must be a non-negative angle in rad, not {bump!r}")
     furniture_path = [str(d) for d in furniture_dirs(furniture_path)[1:]]  # checked, typed
-    base = _base_scenario(scenario, furniture, furniture_path)
+    base = _base_scenario(scenario, furniture, furniture_path, robot, arm)
+    on = base.robot_description()
+    on_arm = f"{on.name}/{base.arm_description().name}"
     spec = load_furniture(base.furniture, base.furniture_path)
     retry = base.supervisor.retry if retry is None else retry
     if basis is not None and not isinstance(basis, CausalControlBasis):
@@ -98,7 +103,7 @@ def run_trials(
     basis = basis or default_basis()
     plan = pddl_plan(spec, basis=basis)
     actions = sorted({c.action for c in spec.connections})
-    estimates = _selection(method, basis, actions, estimates_paths)
+    estimates = _selection(method, basis, actions, estimates_paths, on_arm)
     base.supervisor = replace(base.supervisor, retry=retry)
 
     header = {
@@ -111,6 +116,7 @@ def run_trials(
         "retry": retry,
         "bump": bump,
         "basis_hash": basis.hash,
+        "robot": {"arm": on_arm, "sha256": on.fingerprint},
         "scenario": _scenario_record(base),
         "estimates": {a: _fingerprint(estimates[a]) for a in actions} if estimates else None,
     }
@@ -181,31 +187,34 @@ def _bumps(basis, plan, bump: float, seed: int) -> list:
     ]
 
 
-def _selection(method: str, basis, actions: list[str], paths) -> dict | None:
-    """What run_trial selects compositions with: the estimate tables by action (None for
-    online selection, which needs none)."""
+def _selection(method: str, basis, actions: list[str], paths, robot: str) -> dict | None:
+    """What run_trial selects compositions with: the estimate tables by action, made on
+    `robot` ("<robot>/<arm>"; None for online selection, which needs none)."""
     if method == "online":
         if paths:
             raise ExecutionError("online selection runs walkouts; it takes no --estimates")
         return None
     from ccb.estimates import load_estimates
 
-    return load_estimates(basis, actions, paths)
+    return load_estimates(basis, actions, paths, robot=robot)
 
 
-def _base_scenario(scenario, furniture: str, furniture_path: list[str]):
+def _base_scenario(scenario, furniture: str, furniture_path: list[str], robot=None, arm=None):
     """The scenario every trial is built from: `scenario` (a Scenario, a YAML file or None)
-    with `furniture`, and `furniture_path` in place of its own when one is given."""
+    with `furniture`, and `furniture_path`, `robot` and `arm` in place of its own when
+    given."""
     from ccb.diagrams.scenario import Scenario, load_scenario
 
     path = furniture_path or None
     if isinstance(scenario, Scenario):
         base = replace(scenario, furniture=furniture)
         base.furniture_path = path or base.furniture_path
+        base.robot = base.robot if robot is None else robot
+        base.arm = base.arm if arm is None else arm
         return base.validate()
     if scenario is not None and not isinstance(scenario, str | os.PathLike):
         raise ScenarioError(f"a scenario is a Scenario or a YAML file, not {scenario!r}")
-    return load_scenario(scenario, furniture=furniture, furniture_path=path)
+    return load_scenario(scenario, furniture=furniture, furniture_path=path, robot=robot, arm=arm)
 
 
 def _scenario_record(scenario) -> str:

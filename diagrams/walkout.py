@@ -23,17 +23,16 @@ limits and collisions between objects.
 
 Fidelity:
 
-- ``dynamic``: a walkout plant reduced to what a walkout needs: Baxter with only the active
-  arm's 7 joints (every other joint frozen at the neutral pose, fingers open), the held
+- ``dynamic``: a walkout plant reduced to what a walkout needs: the robot with only the
+  active arm's joints (every other joint frozen at the neutral pose, fingers open), the held
   part welded to the gripper by a joint at its grasp, the target part welded at the goal
   (an immovable obstacle, placed per walkout by a frame parameter), point contact, SAP
   (TAMSI ignores PD gains, and Drake deprecates it), PD on the arm as in the station. The
-  robot's gravity is off, as in the station. The plant a composition drives folds the 36
-  links that the frozen joints weld to the base into the base (25 bodies instead of 60; the
-  same mass matrix, and every geometry that can meet another at the same pose), drops their
-  collision geometry, which nothing in a run can touch, and all visual geometry, and does
-  not sample its output ports (only the state is read), all of which make a step cheaper
-  (`ccb bench` measures it). The sampler keeps the full plant.
+  robot's gravity is as in the station. The plant a composition drives is the arm alone
+  (`add_arm_chain`: for Baxter 21 moving bodies instead of 57; the same mass matrix, and
+  every geometry that can meet another), with no visual geometry and unsampled output
+  ports (only the state is read), all of which make a step cheaper (`ccb bench` measures
+  it). The sampler keeps the whole robot, its other joints frozen.
 
   Time step: dt = 0.05 s, one plant step per 50 ms controller update (the period must be a
   multiple of dt). The composition looks one plant step ahead and its command acts at the
@@ -59,22 +58,20 @@ progress or T updates; `end_after`), without a monitor to call every step.
 
 from __future__ import annotations
 
-import functools
 import math
 import numbers
 import time
 import traceback
-import xml.etree.ElementTree as ET
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
-from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
-from pydrake.multibody.tree import FixedOffsetFrame, PdControllerGains
+from pydrake.multibody.tree import FixedOffsetFrame
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus
 
@@ -93,25 +90,19 @@ from ccb.controllers import (
 from ccb.errors import CcbError, ControllerError, ModelError
 from ccb.estimates import WalkoutResult, walkout_seed
 from ccb.estimators import DEFAULT_READY_NOISE, non_negative_int
-from ccb.models.baxter import (
-    ARM_KD,
-    ARM_KP,
-    FINGER_OPEN,
-    NEUTRAL_ARM_Q,
-    SIDES,
-    arm_joint_names,
-    baxter_model,
-    filter_robot_collisions,
-    finger_joint_names,
-    gripper_frame_name,
-    reduced_urdf,
-)
 from ccb.models.furniture import (
     FurnitureSpec,
     load_furniture,
     make_parser,
     part_sdf,
     site_in_gripper,
+)
+from ccb.models.robot import DEFAULT_ROBOT, RobotDescription, load_robot
+from ccb.models.robot_plant import (
+    add_arm_chain,
+    add_robot,
+    filter_robot_collisions,
+    others_frozen,
 )
 from ccb.settings import MAX_STEPS_PER_UPDATE, ComposerSettings, WalkoutSettings
 from ccb.stats import Outcome
@@ -160,7 +151,9 @@ class WalkoutConfig:
     """Everything a walkout worker is built from (picklable, so workers can rebuild it).
 
     `furniture` is the piece's spec, which a worker builds from without reading a file; a
-    name given instead is loaded from the shipped pieces and ``CCB_FURNITURE_PATH``."""
+    name given instead is loaded from the shipped pieces and ``CCB_FURNITURE_PATH``. `robot`
+    likewise is a description (a name or a YAML path is loaded, `load_robot`), and `arm` one
+    of its arms ("" is its first); the arm's gains are the description's."""
 
     furniture: FurnitureSpec | str = "swivel_chair"
     action: str = "insert"
@@ -169,9 +162,8 @@ class WalkoutConfig:
     steps: int = 300  # T: controller updates at most
     time_step: float = WalkoutSettings.time_step  # [s] the plant step (`WalkoutSettings`)
     settings: ComposerSettings = field(default_factory=ComposerSettings)
-    side: str = "right"
-    arm_kp: float = ARM_KP  # [N m/rad]
-    arm_kd: float = ARM_KD  # [N m s/rad]
+    robot: RobotDescription | str = DEFAULT_ROBOT
+    arm: str = ""
     sample_tries: int = WalkoutSettings.sample_tries  # per collision-free configuration
     starts: str = "uniform"  # the start distribution: "uniform" (the paper's) or "ready"
     ready_distance: tuple[float, float] = tuple(WalkoutSettings().ready_distance)  # [m]
@@ -183,7 +175,11 @@ class WalkoutConfig:
         becomes its spec."""
         if isinstance(self.furniture, str):
             object.__setattr__(self, "furniture", load_furniture(self.furniture))
-        for f in ("steps", "sample_tries", "time_step", "arm_kp", "arm_kd", "ready_noise"):
+        if isinstance(self.robot, str):
+            object.__setattr__(self, "robot", load_robot(self.robot))
+        if isinstance(self.robot, RobotDescription) and self.arm == "":
+            object.__setattr__(self, "arm", self.robot.arms[0].name)
+        for f in ("steps", "sample_tries", "time_step", "ready_noise"):
             object.__setattr__(self, f, _plain(getattr(self, f)))
         d = self.ready_distance
         if isinstance(d, list | tuple | np.ndarray) and np.ndim(d) == 1:
@@ -192,13 +188,13 @@ class WalkoutConfig:
     @classmethod
     def from_scenario(cls, scenario, furniture: FurnitureSpec, action: str, **fields):
         """The config of walkouts that run as `scenario` executes: its composer settings,
-        arm gains and arm, and its walkout settings; `fields` set the others (part,
-        fidelity, steps, starts, ready_noise) or override these."""
+        robot and arm, and its walkout settings; `fields` set the others (part, fidelity,
+        steps, starts, ready_noise) or override these."""
         w = scenario.walkout
         base = dict(
-            settings=scenario.composer, side=scenario.supervisor.arm, arm_kp=scenario.arm_kp,
-            arm_kd=scenario.arm_kd, time_step=w.time_step, sample_tries=w.sample_tries,
-            ready_distance=tuple(w.ready_distance),
+            settings=scenario.composer, robot=scenario.robot_description(),
+            arm=scenario.arm_description().name, time_step=w.time_step,
+            sample_tries=w.sample_tries, ready_distance=tuple(w.ready_distance),
         )  # fmt: skip
         return cls(furniture=furniture, action=action, **{**base, **fields})
 
@@ -223,9 +219,12 @@ class WalkoutConfig:
             raise ControllerError(f"the time step must be positive, not {self.time_step!r}")
         if not isinstance(self.settings, ComposerSettings):
             raise ControllerError(f"settings must be ComposerSettings, not {self.settings!r}")
-        for name in ("arm_kp", "arm_kd"):
-            if not (is_finite(getattr(self, name)) and getattr(self, name) > 0):
-                raise ControllerError(f"{name} must be positive, not {getattr(self, name)!r}")
+        if not isinstance(self.robot, RobotDescription):
+            raise ControllerError(f"the walkout robot must be a description, not {self.robot!r}")
+        try:
+            self.robot.arm(self.arm)
+        except ModelError as e:
+            raise ControllerError(str(e)) from None
         per_update = self.settings.period / self.time_step
         if self.fidelity == "dynamic" and not 1 <= round(per_update) <= MAX_STEPS_PER_UPDATE:
             raise ControllerError(
@@ -237,8 +236,6 @@ class WalkoutConfig:
                 f"the time step {self.time_step!r} s must divide the controller period "
                 f"{self.settings.period!r} s"
             )
-        if self.side not in SIDES:
-            raise ControllerError(f"unknown arm side {self.side!r}")
         if not (is_finite(self.ready_noise) and 0 <= self.ready_noise <= math.pi):
             raise ControllerError(
                 f"the ready noise must be in [0, π] rad (beyond, a joint only wraps), not "
@@ -282,78 +279,6 @@ def connect_task(spec, action: str, part: str | None = None) -> ConnectTask:
     )
 
 
-@functools.cache
-def _walkout_urdf(side: str, merged: bool) -> str:
-    """Baxter's URDF with only `side`'s 7 arm joints free (see `reduced_urdf`); `merged`
-    also folds every link welded to the base into the base (`_merge_static_links`)."""
-    frozen = {}
-    for s in SIDES:
-        frozen.update(zip(arm_joint_names(s), NEUTRAL_ARM_Q, strict=True))
-        frozen.update(zip(finger_joint_names(s), (FINGER_OPEN, -FINGER_OPEN), strict=True))
-    urdf = reduced_urdf(arm_joint_names(side), frozen)
-    return _merge_static_links(urdf, "base") if merged else urdf
-
-
-def _origin(element) -> RigidTransform:
-    origin = element.find("origin")
-    if origin is None:
-        return RigidTransform()
-    rpy = [float(v) for v in origin.get("rpy", "0 0 0").split()]
-    return RigidTransform(RollPitchYaw(rpy), [float(v) for v in origin.get("xyz", "0 0 0").split()])
-
-
-def _set_origin(element, X: RigidTransform) -> None:
-    origin = element.find("origin")
-    if origin is None:
-        origin = ET.Element("origin")
-        element.insert(0, origin)
-    origin.set("rpy", " ".join(f"{v:.17g}" for v in RollPitchYaw(X.rotation()).vector()))
-    origin.set("xyz", " ".join(f"{v:.17g}" for v in X.translation()))
-
-
-def _merge_static_links(urdf: str, root_link: str) -> str:
-    """The URDF with every link welded (by fixed joints) to `root_link` folded into it, and
-    no visual geometry and no collision geometry on `root_link`. Of Baxter's 57 links, 36 are
-    static once the other arm, the head and the fingers are frozen: the plant goes from 60
-    bodies to 25. Their collision geometry (24 shapes) can touch nothing in a run: the robot
-    does not collide with itself nor with the part it holds, and the target, welded to the
-    world as the base is, is filtered against it; dropping it saves 13 % of a plant step.
-    Their inertia does not matter (they never move)."""
-    root = ET.fromstring(urdf)
-    links = {link.get("name"): link for link in root.iterfind("link")}
-    by_child = {j.find("child").get("link"): j for j in root.iterfind("joint")}
-
-    def static_pose(name: str) -> RigidTransform | None:  # X_RootLink, None if it moves
-        X = RigidTransform()
-        while name != root_link:
-            joint = by_child.get(name)
-            if joint is None or joint.get("type") != "fixed":
-                return None
-            X = _origin(joint).multiply(X)
-            name = joint.find("parent").get("link")
-        return X
-
-    merged = set()
-    for name, link in links.items():
-        for visual in link.findall("visual"):
-            link.remove(visual)
-        if name == root_link:
-            for collision in link.findall("collision"):
-                link.remove(collision)
-            continue
-        if static_pose(name) is None:
-            continue
-        root.remove(link)
-        root.remove(by_child[name])
-        merged.add(name)
-    for joint in root.iterfind("joint"):  # a moving joint on a folded link hangs on the root
-        parent = joint.find("parent")
-        if parent.get("link") in merged:
-            _set_origin(joint, static_pose(parent.get("link")).multiply(_origin(joint)))
-            parent.set("link", root_link)
-    return ET.tostring(root, encoding="unicode")
-
-
 def _build_plant(builder, config: WalkoutConfig, task: ConnectTask, run: bool = False, X_WT=None):
     """The reduced walkout plant (finalized): one arm, the held part, the target obstacle.
 
@@ -367,21 +292,17 @@ def _build_plant(builder, config: WalkoutConfig, task: ConnectTask, run: bool = 
         use_sampled_output_ports=not run,
     )  # fmt: skip
     plant, scene_graph = AddMultibodyPlant(plant_config, builder)
-    active = arm_joint_names(config.side)
-    (arm,) = Parser(plant).AddModelsFromString(_walkout_urdf(config.side, run), "urdf")
-    base = RigidTransform([0.0, 0.0, baxter_model().base_height])
-    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("base", arm), base)
-    plant.set_gravity_enabled(arm, False)
-    effort = baxter_model().effort_limits
-    for name in active:
-        actuator = plant.AddJointActuator(name, plant.GetJointByName(name, arm), effort[name])
-        actuator.set_controller_gains(PdControllerGains(p=config.arm_kp, d=config.arm_kd))
+    robot, arm_description = config.robot, config.robot.arm(config.arm)
+    if run:
+        arm = add_arm_chain(plant, robot, arm_description)
+    else:
+        arm = add_robot(plant, Parser(plant), robot, others_frozen(robot, arm_description))
     spec = config.furniture
     parser = make_parser(plant)
     (part,) = parser.AddModelsFromString(part_sdf(spec, task.part), "sdf")
     (target,) = parser.AddModelsFromString(part_sdf(spec, task.target), "sdf")
     # The held part rides on the gripper: a weld joint at its grasp, no constraint needed.
-    gripper = plant.GetFrameByName(gripper_frame_name(config.side), arm)
+    gripper = plant.GetFrameByName(arm_description.gripper, arm)
     plant.WeldFrames(gripper, plant.GetFrameByName("grasp", part))
     # The target is an immovable obstacle at the goal (a free one was pushed away, up to
     # 0.24 m, by the parts it should stop): welded to a world frame whose pose is a context
@@ -391,7 +312,7 @@ def _build_plant(builder, config: WalkoutConfig, task: ConnectTask, run: bool = 
     plant.WeldFrames(anchor, plant.GetBodyByName(task.target, target).body_frame())
     plant.Finalize()
     if not run:  # sampled starts and goals must clear even the torso's convex hull
-        filter_robot_collisions(plant, scene_graph, arm, body=False)
+        filter_robot_collisions(plant, scene_graph, arm, robot, body=False)
     part_body = plant.GetBodyByName(task.part, part)
     target_body = plant.GetBodyByName(task.target, target)
     return plant, scene_graph, (arm, part_body, target_body)
@@ -422,7 +343,7 @@ class WalkoutDiagram(Diagram):
         self.controllers: dict[str, ControllerSystem] = {}  # empty when compiled
         self.goal_names = () if composition is None else composition.priority
         if composition is not None:
-            kin = kinematics or ArmKinematics(config.side)
+            kin = kinematics or ArmKinematics(config.robot, config.arm)
             arm_state = self.plant.get_state_output_port(self.arm)
             # Compiled when every controller is a built-in kind; a user's Python controller
             # runs through ControllerSystems feeding the composition.
@@ -551,7 +472,7 @@ class WalkoutWorker:
         ):
             raise ControllerError("a walkout's controllers map names to Controllers")
         self.allowed = tuple(self.controllers)
-        self.kinematics = ArmKinematics(config.side)
+        self.kinematics = ArmKinematics(config.robot, config.arm)
         self._checker = WalkoutDiagram(config, self.task)
         self._checker_context = self._checker.CreateDefaultContext()
         self._checker_plant = self._checker.plant.GetMyMutableContextFromRoot(self._checker_context)

@@ -48,8 +48,8 @@ SHIPPED_DIR = Path(__file__).resolve().parent / "furniture"
 MAX_SDF_BYTES = 16 << 20  # [bytes] primitives take a few KB; meshes are separate files
 GRASP_FRAME = "grasp"
 PACKAGE = "ccb"
-WORK_TABLE_URL = "package://ccb/scene/work_table.sdf"
 WORK_TABLE_HEIGHT = 0.76  # [m] the work table's upper surface above its feet
+WORK_TABLE_SIZE = (0.8, 1.8)  # [m] x, y of the top: Baxter's table
 
 _NAME = re.compile(r"[A-Za-z0-9]+(?:_[A-Za-z0-9]+)*")  # no '-', ',' or '__'
 _ACTION = re.compile(r"[a-z][a-z0-9]*(?:[-_][a-z0-9]+)*")  # a basis action, a PDDL name
@@ -461,6 +461,43 @@ def site_in_gripper(plant: MultibodyPlant, part: ModelInstanceIndex, site: str) 
     X_PG = plant.GetFrameByName(GRASP_FRAME, part).GetFixedPoseInBodyFrame()
     X_PF = plant.GetFrameByName(site, part).GetFixedPoseInBodyFrame()
     return X_PG.InvertAndCompose(X_PF)
+
+
+_TABLE_CONTACT = (
+    "<drake:proximity_properties><drake:rigid_hydroelastic/><drake:mu_static>0.8"
+    "</drake:mu_static><drake:mu_dynamic>0.7</drake:mu_dynamic></drake:proximity_properties>"
+)
+
+
+def work_table_sdf(size=WORK_TABLE_SIZE) -> str:
+    """SDFormat text of the work table: a top of `size` (x, y) [m], 0.04 m thick, on four
+    0.05 m legs 0.72 m long; the model frame is at the centre of the top's upper surface
+    (z = 0). Not static: the station welds it."""
+    sx, sy = (float(v) for v in size)
+
+    def box(name: str, xyz, dims, rgba: str) -> str:
+        pose = f"<pose>{xyz[0]:g} {xyz[1]:g} {xyz[2]:g} 0 0 0</pose>"
+        geometry = (
+            f"<geometry><box><size>{dims[0]:g} {dims[1]:g} {dims[2]:g}</size></box></geometry>"
+        )
+        return (
+            f'<collision name="{name}_collision">{pose}{geometry}{_TABLE_CONTACT}</collision>'
+            f'<visual name="{name}_visual">{pose}{geometry}'
+            f"<material><diffuse>{rgba}</diffuse></material></visual>"
+        )
+
+    shapes = [box("top", (0, 0, -0.02), (sx, sy, 0.04), "0.72 0.62 0.48 1")]
+    corners = ((1, 1), (-1, 1), (-1, -1), (1, -1))
+    for i, (a, b) in enumerate(corners):
+        xyz = (a * (sx / 2 - 0.05), b * (sy / 2 - 0.05), -0.4)
+        shapes.append(box(f"leg{i}", xyz, (0.05, 0.05, 0.72), "0.55 0.55 0.57 1"))
+    return (
+        '<?xml version="1.0"?><sdf version="1.9" xmlns:drake="http://drake.mit.edu">'
+        '<model name="work_table"><link name="work_table"><inertial><pose>0 0 -0.08 0 0 0</pose>'
+        "<mass>27.36</mass><inertia><ixx>4.78751</ixx><ixy>0</ixy><ixz>0</ixz><iyy>2.47391"
+        f"</iyy><iyz>0</iyz><izz>5.8314</izz></inertia></inertial>{''.join(shapes)}"
+        "</link></model></sdf>"
+    )
 
 
 def make_parser(plant: MultibodyPlant) -> Parser:

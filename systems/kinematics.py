@@ -1,8 +1,8 @@
-"""Arm kinematics on Baxter's control plant: the pose and Jacobian of a frame on the gripper.
+"""Arm kinematics on a robot's control plant: the pose and Jacobian of a frame on the gripper.
 
 Controllers are object-centric: they drive a frame F of the held part (its connection site),
 which rides rigidly on the gripper frame G through the grasp, X_GF. Its Jacobian is the
-gripper's, taken about F's origin. Poses and Jacobians come from a Baxter-only plant (never
+gripper's, taken about F's origin. Poses and Jacobians come from a robot-only plant (never
 the simulated station), as the `manipulation` package does with its controller plant: the
 controllers' frame state evaluates the plant's arm chain, read from it once, in compiled code
 (`ccb.chain_kernel`; checked against the plant when built), IK and sampling use the plant.
@@ -20,7 +20,8 @@ from ccb import chain_kernel
 from ccb.checks import is_finite
 from ccb.controllers import FrameState, _array
 from ccb.errors import ControllerError, ModelError
-from ccb.models.baxter import baxter_control_plant, gripper_frame_name
+from ccb.models.robot import ArmDescription, RobotDescription, load_robot
+from ccb.models.robot_plant import control_plant
 
 IK_LIMIT_MARGIN = 0.15  # [rad] an IK solution keeps from every joint limit
 CHAIN_TOLERANCE = 1e-9  # [m, rad] the compiled chain's largest allowed difference from Drake's
@@ -43,20 +44,23 @@ def _as_slice(index: np.ndarray):
 
 
 class ArmKinematics:
-    """Forward kinematics of one arm, s0..w2, on a private plant context.
+    """Forward kinematics of one arm of a robot (its joints base to tip), on a private plant
+    context: `robot` is a description, a shipped robot's name or a YAML file (`load_robot`),
+    `arm` an arm's name (None: the first).
 
     Not thread-safe: each Drake system or worker process owns its instance. The last
     evaluation is memoised (per q and grasp, by value), so the controllers of one composition
     share one kinematics pass.
     """
 
-    def __init__(self, side: str = "right"):
-        self.side = side
-        self.plant, joints = baxter_control_plant(side)
+    def __init__(self, robot: RobotDescription | str = "baxter", arm: str | None = None):
+        self.robot: RobotDescription = load_robot(robot)
+        self.arm: ArmDescription = self.robot.arm(arm)
+        self.plant = control_plant(self.robot)
         self._context = self.plant.CreateDefaultContext()
-        self._gripper = self.plant.GetFrameByName(gripper_frame_name(side))
+        self._gripper = self.plant.GetFrameByName(self.arm.gripper)
         self._world = self.plant.world_frame()
-        joints = [self.plant.get_joint(j) for j in joints]
+        joints = [self.plant.GetJointByName(n) for n in self.arm.joints]
         self._q_index = np.array([j.position_start() for j in joints])
         self._v_index = np.array([j.velocity_start() for j in joints])
         self._q = self.plant.GetPositions(self._context)
@@ -70,7 +74,7 @@ class ArmKinematics:
         self._memo_key = b""  # the bytes of the memoised q: a cheap exact comparison
         self._memo: dict = {}
         self._chain = self._read_chain(joints)
-        shoulder = self.plant.GetJointByName(f"{side}_s1").frame_on_parent()
+        shoulder = joints[1].frame_on_parent()  # the shoulder: the second joint's origin
         self.p_WShoulder = shoulder.CalcPoseInWorld(self._context).translation()  # [m]
         rng = np.random.default_rng(0)  # the reach, sampled once, deterministically
         self.reach = max(
@@ -88,7 +92,7 @@ class ArmKinematics:
         limit = self.reach + float(np.linalg.norm(X_GF.translation()))
         if not np.all(np.isfinite(p_WF)) or distance > limit:
             raise ControllerError(
-                f"the goal at {np.round(p_WF, 3).tolist()} m is outside the {self.side} arm's "
+                f"the goal at {np.round(p_WF, 3).tolist()} m is outside the {self.name} arm's "
                 f"workspace ({distance:.2f} m from the shoulder; the arm reaches {limit:.2f} m)"
             )
 
@@ -99,8 +103,13 @@ class ArmKinematics:
         return self._chain
 
     @property
+    def name(self) -> str:
+        """The arm's name in its robot's description (right, left, panda)."""
+        return self.arm.name
+
+    @property
     def num_joints(self) -> int:
-        """The arm's joints (7)."""
+        """The arm's joints (6 or 7)."""
         return len(self._q_index)
 
     def joints(self, q, what: str = "the arm angles", finite: bool = True) -> np.ndarray:
@@ -110,7 +119,7 @@ class ArmKinematics:
         q = _array(q, what)
         if q.shape != (self.num_joints,):
             raise ControllerError(
-                f"{what} must be the {self.side} arm's {self.num_joints} joint angles [rad], "
+                f"{what} must be the {self.name} arm's {self.num_joints} joint angles [rad], "
                 f"not of shape {q.shape}"
             )
         if finite and not np.isfinite(q).all():
@@ -192,7 +201,7 @@ class ArmKinematics:
             )
             if not error <= CHAIN_TOLERANCE:  # the joints are not one serial chain
                 raise ModelError(
-                    f"the {self.side} arm's joints do not form a serial chain to the gripper "
+                    f"the {self.name} arm's joints do not form a serial chain to the gripper "
                     f"(the chain differs from the plant by {error:.2g})"
                 )
         return chain
@@ -205,8 +214,6 @@ class ArmKinematics:
         on the distance from q_seed, so the arm keeps its posture. The solver is local: it
         starts from q_seed, then from the neutral pose, then from seeded perturbations.
         """
-        from ccb.models.baxter import NEUTRAL_ARM_Q
-
         X_WG = _pose(X_WG, "the IK goal X_WG")
         q_seed = self.joints(q_seed, "the IK seed")
         if (
@@ -218,8 +225,9 @@ class ArmKinematics:
             raise ControllerError(f"IK tries must be a positive integer, not {tries!r}")
         rng = np.random.default_rng(0)
         inside = np.clip(q_seed, self.q_lo + IK_LIMIT_MARGIN, self.q_hi - IK_LIMIT_MARGIN)
-        starts = [inside, np.array(NEUTRAL_ARM_Q)]
-        starts += [np.array(NEUTRAL_ARM_Q) + rng.uniform(-0.6, 0.6, 7) for _ in range(tries - 2)]
+        neutral, n = np.array(self.arm.neutral), self.num_joints
+        starts = [inside, neutral]
+        starts += [neutral + rng.uniform(-0.6, 0.6, n) for _ in range(tries - 2)]
         # First stay on the current branch (cost towards q_seed from each start); only then
         # accept another (cost towards the start), which may swing the arm far.
         for cost_to in (inside, None):

@@ -18,7 +18,6 @@ from pydrake.math import RigidTransform
 from ccb.composition import Composition
 from ccb.connection import CCB, check_connection
 from ccb.controllers import FrameGoal, GoalRequest, goals_for
-from ccb.models.baxter import FINGER_OPEN, finger_opening_for
 from ccb.systems.events import ConnectRecord, EventKind
 
 if TYPE_CHECKING:
@@ -52,7 +51,7 @@ class GripperOpen(StepHandler):
 
     def start(self, sup, context, s, action, step, q) -> None:
         """Open the fingers; out of the pick-up, let the held part go (no grasp weld)."""
-        s.gripper = FINGER_OPEN
+        s.gripper = sup.fingers.open
         if s.holding and action.name != sup.settings.pick_up:
             s.welds = s.welds - {sup.grasp_weld(s.holding)}
             s.holding = None
@@ -67,7 +66,7 @@ class GripperClose(StepHandler):
 
     def start(self, sup, context, s, action, step, q) -> None:
         """Close the fingers to the part's grip width."""
-        s.gripper = finger_opening_for(sup.grip_width(action.args[0]))
+        s.gripper = sup.fingers.opening_for(sup.grip_width(action.args[0]))
 
     def poll(self, sup, context, s, action, step, elapsed, q) -> Outcome:
         """After `gripper_time`, with the gripper within `grasp_tolerance` of the part's

@@ -50,7 +50,6 @@ from ccb.checks import is_finite
 from ccb.composition import Composition
 from ccb.controllers import FrameGoal, JointController, controllers_from_basis
 from ccb.errors import ControllerError, ExecutionError
-from ccb.models.baxter import FINGER_OPEN, arm_joint_names
 from ccb.models.furniture import site_in_gripper
 from ccb.settings import CONTROLLER_PERIOD, SupervisorSettings
 from ccb.systems.composition import STATUS_FIELDS, CompositionStatus, composition_status
@@ -97,7 +96,7 @@ class SupervisorState:
     slot: int = 0  # which composition drives the arm
     goals: dict = field(default_factory=dict)  # controller name -> goal, for the slot
     X_GF: RigidTransform = field(default_factory=RigidTransform)
-    gripper: float = FINGER_OPEN
+    gripper: float = 0.0  # [m] the finger opening commanded (the supervisor starts it open)
     welds: frozenset = frozenset()  # the requested weld names
     holding: str | None = None
     attempt: int = 0  # of the current connect action
@@ -137,7 +136,7 @@ class Supervisor(LeafSystem):
     ):  # fmt: skip
         """`ranked[action]`: the action's compositions best first, with their p̂;
         `slots`: composition -> the index of the NullspaceComposition driving it (0 = pose);
-        `kinematics`: the ArmKinematics of `settings.arm`;
+        `kinematics`: the ArmKinematics of the arm it drives (the station's robot's);
         `switch_indices[slot]`: the PortSwitch input port that slot's command arrives on;
         `selector(action, q, X_WS)`: online selection at a connect action's first attempt,
         from arm angles q [rad] and the target site's pose X_WS, returning (ranked, seconds)
@@ -150,10 +149,13 @@ class Supervisor(LeafSystem):
         if not (is_finite(period) and period > 0):
             raise ControllerError(f"the supervisor's period must be positive, not {period!r}")
         self.period = float(period)  # [s]
-        if kinematics.side != s.arm:
+        if kinematics.robot != station.robot:
             raise ControllerError(
-                f"the supervisor drives the {s.arm} arm, not the {kinematics.side} arm's kinematics"
+                f"the supervisor's kinematics are of robot {kinematics.robot.name!r}, not the "
+                f"station's {station.robot.name!r}"
             )
+        self.arm = kinematics.name  # the arm it drives
+        self.fingers = kinematics.arm.fingers
         self._station, self._plant = station, station.plant
         self._spec = station.spec
         self._welds = station.welds  # builds the weld names
@@ -177,8 +179,8 @@ class Supervisor(LeafSystem):
         # up swept the standing legs over).
         tallest = max((self.grasp_height(p.name) for p in self._spec.free_parts), default=0.0)
         self.carry_rise = tallest + s.clearance  # [m] a carry's rise above the grasp
-        self._joints = [self._plant.GetJointByName(n) for n in arm_joint_names(s.arm)]
-        self._gripper_frame = station.gripper_frame(s.arm)
+        self._joints = station.arm_joints(self.arm)
+        self._gripper_frame = station.gripper_frame(self.arm)
         self._plant_context = self._plant.CreateDefaultContext()
         self._body_poses = self.DeclareAbstractInputPort(
             "body_poses", self._plant.get_body_poses_output_port().Allocate()
@@ -188,7 +190,9 @@ class Supervisor(LeafSystem):
             self.DeclareVectorInputPort(f"status_{i}", len(STATUS_FIELDS) + len(c))
             for c, i in slots.items()
         ]
-        self._state = self.DeclareAbstractState(AbstractValue.Make(SupervisorState()))
+        self._state = self.DeclareAbstractState(
+            AbstractValue.Make(SupervisorState(gripper=self.fingers.open))
+        )
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.period, 0.0, self._update)
         self.DeclareForcedUnrestrictedUpdateEvent(self._update)
@@ -344,7 +348,7 @@ class Supervisor(LeafSystem):
     def fail(self, context, s: SupervisorState, reason: str) -> None:
         """Stop: the trial failed for `reason`; the fingers open."""
         s.mode, s.failure = Mode.FAILED, reason
-        s.gripper = FINGER_OPEN
+        s.gripper = self.fingers.open
         self.log(context, s, EventKind.TRIAL_FAILED, reason=reason)
 
     def log(self, context, s: SupervisorState, kind: EventKind, **what) -> None:
@@ -364,7 +368,7 @@ class Supervisor(LeafSystem):
 
     def grasp_weld(self, part: str) -> str:
         """The name of the weld of the arm's gripper holding `part`."""
-        return self._welds.grasp_name(self.settings.arm, part)
+        return self._welds.grasp_name(self.arm, part)
 
     def connection_weld(self, part: str, target: str) -> str:
         """The name of the weld of `part` connected to `target`."""
