@@ -7,9 +7,11 @@
 #   ccb estimate insert --furniture stool --scenario examples/scenario.yaml --walkouts 20
 seed: 3
 furniture: stool
+robot: baxter                    # a shipped robot (baxter, panda) or a description YAML
+arm: right                       # the arm that works; its workspace places the parts
 plant_config:
   time_step: 0.002               # [s] the station's plant step: 25 per controller update
-placement:
+placement:                       # overrides the arm's workspace placement, key by key
   clearance: 0.03                # [m] kept free between the parts' footprints
 composer:                        # how every composition runs
   period: 0.05                   # [s] the controllers' update period

@@ -7,8 +7,9 @@ A piece is two files in one directory, ``<name>.sdf`` and ``<name>.yaml``; the s
 part, so Drake names the part instances ``<name>::<part>`` (``swivel_chair::column``). Each
 part is a single free link whose frame sits at the part's lowest point when it rests upright
 (so a placement on a table sets only x, y and yaw). Its SDFormat frames are its connection
-sites and, for a graspable part, ``grasp``: the pose the gripper frame ``right_gripper`` takes
-to grasp it (z toward the fingertips, world-down at rest; y along the finger motion). The YAML
+sites and, for a graspable part, ``grasp``: the pose an arm's gripper frame (its robot
+description's) takes to grasp it (z toward the fingertips, world-down at rest; y along the
+finger motion). The YAML
 beside the SDF holds what SDFormat cannot: which parts are fixed jigs, the placement
 footprints, the interchangeable parts and the connections. A `FurnitureSpec` carries the
 SDFormat text itself, so a worker (local or Dask) builds the piece from the spec alone.

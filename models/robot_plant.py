@@ -82,8 +82,10 @@ def freeze_joints(plant, model, values: dict[str, float], mimics=()) -> None:
 
     if not values:
         return
-    for constraint in plant.GetConstraintIds():  # RemoveJoint needs none declared
-        plant.RemoveConstraint(constraint)
+    if plant.num_constraints() > len(mimics):
+        raise ModelError("add the robot before any constraint: Drake freezes joints only then")
+    for constraint in plant.GetConstraintIds():  # RemoveJoint needs none declared: the
+        plant.RemoveConstraint(constraint)  # mimic couplers are declared again below
     actuators = _actuators(plant, model)
     for name, value in values.items():
         if not plant.HasJointNamed(name, model):
@@ -277,7 +279,14 @@ def add_arm_chain(plant, robot: RobotDescription, arm: ArmDescription):
                 inspector.GetName(g).split("::")[-1], inspector.GetProximityProperties(g),
             )  # fmt: skip
 
-    def frame_on(frame):
+    copies: dict = {}
+
+    def frame_on(frame):  # once per frame: joints may share one
+        if frame.index() not in copies:
+            copies[frame.index()] = copy_frame(frame)
+        return copies[frame.index()]
+
+    def copy_frame(frame):
         body = frame.body()
         if body.index() in moving_ids:
             if frame.index() == body.body_frame().index():
