@@ -103,6 +103,45 @@ def freeze_joints(plant, model, values: dict[str, float], mimics=()) -> None:
             plant.AddCouplerConstraint(a, b, gear, offset)
 
 
+def _check_names(plant, model, robot: RobotDescription) -> None:
+    """A ModelError, one sentence, for a frame or joint the description names and the model
+    lacks (Drake's own error is a traceback)."""
+    what = f"the model of robot {robot.name!r} has no"
+    if not plant.HasFrameNamed(robot.base_frame, model):
+        raise ModelError(f"{what} base frame {robot.base_frame!r}")
+    for arm in robot.arms:
+        if not plant.HasFrameNamed(arm.gripper_frame, model):
+            raise ModelError(f"{what} gripper frame {arm.gripper_frame!r} (arm {arm.name!r})")
+    names = [*robot.freeze, *(n for a in robot.arms for n in (*a.joints, *a.fingers.joints))]
+    for name in names:
+        if not plant.HasJointNamed(name, model):
+            raise ModelError(f"{what} joint {name!r}")
+
+
+def _unweld_from_world(plant, model, mimics) -> None:
+    """Remove the model's own welds to the world (a URDF's ``world`` link, as ROS models
+    have): the description's base_pose places the robot. Drake removes a joint only with no
+    constraint declared, so the URDF's mimic couplers are declared again after."""
+    world = plant.world_body().index()
+    welds = [
+        plant.get_joint(j)
+        for j in plant.GetJointIndices(model)
+        if plant.get_joint(j).parent_body().index() == world
+    ]
+    if not welds:
+        return
+    for joint in welds:
+        if joint.type_name() != "weld":
+            raise ModelError(f"the robot model's joint {joint.name()!r} to the world is no weld")
+    for constraint in plant.GetConstraintIds():
+        plant.RemoveConstraint(constraint)
+    for joint in welds:
+        plant.RemoveJoint(joint)
+    for follower, leader, gear, offset in mimics:
+        a, b = (plant.GetJointByName(n, model) for n in (follower, leader))
+        plant.AddCouplerConstraint(a, b, gear, offset)
+
+
 def add_robot(plant, parser, robot: RobotDescription, frozen: dict[str, float] | None = None):
     """Add `robot` welded at its base pose, with PD-controlled arms and fingers, before
     Finalize; returns its model instance.
@@ -117,6 +156,8 @@ def add_robot(plant, parser, robot: RobotDescription, frozen: dict[str, float] |
 
     path, effort, mimics = _model_file(robot)
     (model,) = parser.AddModels(path) if "://" not in path else parser.AddModels(url=path)
+    _check_names(plant, model, robot)
+    _unweld_from_world(plant, model, mimics)
     plant.WeldFrames(
         plant.world_frame(),
         plant.GetFrameByName(robot.base_frame, model),
