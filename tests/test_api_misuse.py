@@ -39,13 +39,14 @@ from ccb.diagrams.station import build_station, hold_inputs, sample_placement
 from ccb.diagrams.walkout import WalkoutConfig, WalkoutWorker
 from ccb.errors import BasisError, ControllerError, ExecutionError, ModelError, ScenarioError
 from ccb.models.furniture import load_furniture
+from ccb.models.robot import load_robot
 from ccb.settings import ComposerSettings, SupervisorSettings
 from ccb.stats import Outcome
 from ccb.systems.composition import NullspaceComposition
 from ccb.systems.controllers import ControllerSystem
 from ccb.systems.kinematics import ArmKinematics
 
-KIN = ArmKinematics("right")
+KIN = ArmKinematics("baxter", "right")
 GRASP = RigidTransform([0.0, 0.0, 0.1])
 Q = np.array([0.2, -0.4, 0.1, 1.2, 0.3, 0.8, -0.2])
 KINEMATIC = WalkoutConfig(fidelity="kinematic", steps=5)
@@ -246,11 +247,13 @@ def table_station():
         ((None,), ModelError, "must be a Drake Context"),
         (("context",), ModelError, "must be a Drake Context"),
         (("plant",), ModelError, "the station's own context"),
-        (("ok", [0.1] * 6), ControllerError, "q_right must be 7 finite"),
-        (("ok", [math.nan] * 7), ControllerError, "q_right must be 7 finite"),
-        (("ok", None, "bent"), ControllerError, "q_left must be 7 joint angles"),
-        (("ok", None, None, math.nan), ControllerError, "gripper opening"),
-        (("ok", None, None, 0.5), ControllerError, "gripper opening"),
+        (("ok", {"right": [0.1] * 6}), ControllerError, "right arm's pose must be 7 finite"),
+        (("ok", {"right": [math.nan] * 7}), ControllerError, "right arm's pose must be 7 finite"),
+        (("ok", {"left": "bent"}), ControllerError, "left arm's pose must be 7 joint angles"),
+        (("ok", {"middle": [0.0] * 7}), ControllerError, r"q maps arm names \(right, left\)"),
+        (("ok", [0.0] * 7), ControllerError, r"q maps arm names \(right, left\)"),
+        (("ok", None, math.nan), ControllerError, "gripper's opening"),
+        (("ok", None, 0.5), ControllerError, "gripper's opening"),
     ],
 )
 def test_hold_inputs_checks_its_context_and_poses(table_station, args, error, message):
@@ -266,7 +269,7 @@ def test_station_helpers_check_their_context(table_station):
         station.welds.set(None, station.welds.names[0], True)
     with pytest.raises(ModelError, match="no part 'sofa'"):
         station.frame("sofa", "grasp")
-    with pytest.raises(ModelError, match="unknown arm side"):
+    with pytest.raises(ModelError, match="robot 'baxter' has no arm 'middle'; it has: right, left"):
         S.arm_positions(station, context, "middle")
 
 
@@ -430,7 +433,8 @@ def test_composer_entries_refuse_misshapen_input(composer):
         (lambda: WalkoutConfig(steps=True).validate(), "steps must be a positive integer"),
         (lambda: WalkoutConfig(sample_tries=0.5).validate(), "sample_tries must be a positive"),
         (lambda: WalkoutConfig(time_step="0.05").validate(), "time step must be positive"),
-        (lambda: WalkoutConfig(arm_kp=math.nan).validate(), "arm_kp must be positive"),
+        (lambda: WalkoutConfig(arm="middle").validate(), "robot 'baxter' has no arm 'middle'"),
+        (lambda: WalkoutConfig(robot=42).validate(), "robot must be a description, not 42"),
         (lambda: WalkoutConfig(ready_distance=(0.07, 0.05)).validate(), "ready distance"),
         (lambda: SupervisorSettings(compose_updates=2.5), "compose_updates must be a positive"),
         (lambda: SupervisorSettings(move_timeout=-1.0), "move_timeout must be positive"),
@@ -440,6 +444,14 @@ def test_composer_entries_refuse_misshapen_input(composer):
 def test_settings_of_the_wrong_type_or_range_are_refused(make, message):
     with pytest.raises(ControllerError, match=message):
         make()
+
+
+def test_a_walkout_robot_with_bad_gains_is_refused():
+    """The arm's gains are its description's (they were WalkoutConfig.arm_kp, arm_kd)."""
+    panda = load_robot("panda")
+    bad = dataclasses.replace(panda, arms=[dataclasses.replace(panda.arms[0], kd=-40.0)])
+    with pytest.raises(ModelError, match="kd must be positive"):
+        WalkoutWorker(WalkoutConfig(robot=bad, fidelity="kinematic"))
 
 
 # ---- 4. placement ------------------------------------------------------------------------
@@ -625,9 +637,9 @@ def test_a_start_outside_the_joint_limits_is_refused(worker, table_station):
     with pytest.raises(ControllerError, match="q_goal must be within the arm's joint limits"):
         worker.run("pos ◁ rot", start=(KIN.q_lo, KIN.q_hi + 0.1, RigidTransform()))
     station, context = table_station
-    with pytest.raises(ControllerError, match="q_right must be within the right arm's joint"):
-        hold_inputs(station, context, q_right=[100.0] * 7)
-    hold_inputs(station, context, q_left=KIN.q_hi + 1e-9)  # a hair over: clipped elsewhere
+    with pytest.raises(ControllerError, match="right arm's pose must be within its joint"):
+        hold_inputs(station, context, {"right": [100.0] * 7})
+    hold_inputs(station, context, {"left": KIN.q_hi + 1e-9})  # a hair over: clipped elsewhere
 
 
 @dataclasses.dataclass(frozen=True)

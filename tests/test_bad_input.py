@@ -60,7 +60,10 @@ def bad(capsys, *argv: str) -> str:
         ("plant_config: {time_step: .nan}\n", "time step must be positive, not nan"),
         ("furniture: sofa\n", "unknown furniture 'sofa'"),
         ("seed: -3\n", "seed must be a non-negative integer, not -3"),
-        ("arm_kp: 0.0\n", "arm_kp must be positive"),
+        ("arm_kp: 400.0\n", "malformed: The fields ['arm_kp'] were unknown"),  # the robot's
+        ("robot: nope\n", "unknown robot 'nope'; choose one of baxter, panda, or a YAML file"),
+        ("arm: middle\n", "robot 'baxter' has no arm 'middle'; it has: right, left"),
+        ("robot: panda\narm: left\n", "robot 'panda' has no arm 'left'; it has: panda"),
         ("placement: {x: [0.8, 0.4]}\n", "placement.x must be [low, high]"),
     ],
 )
@@ -82,7 +85,7 @@ def test_the_scenario_file_is_used_where_no_flag_overrides_it(tmp_path, capsys):
     report = tmp_path / "station.json"
     argv = ["station", "--scenario", str(path), "--duration", "0.01", "--json", str(report)]
     assert main(argv) == 0, capsys.readouterr().err
-    assert "station table (seed 4)" in capsys.readouterr().out
+    assert "station table (seed 4, baxter)" in capsys.readouterr().out
     assert set(json.loads(report.read_text())["parts"]) == {"top", "leg0", "leg1", "leg2", "leg3"}
     assert "unknown furniture 'sofa'" in bad(
         capsys, "station", "--scenario", str(path), "--furniture", "sofa"

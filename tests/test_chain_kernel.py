@@ -7,7 +7,6 @@ import pytest
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.tree import JacobianWrtVariable
 
-from ccb.models.baxter import arm_joint_names, gripper_frame_name
 from ccb.systems.kinematics import ArmKinematics
 
 
@@ -15,11 +14,11 @@ def _drake_frame(kin: ArmKinematics, q, X_GF: RigidTransform):
     """(R_WF, p_WF, J_WF) from the control plant's CalcPoseInWorld and Jacobian."""
     plant, ctx = kin.plant, kin.plant.CreateDefaultContext()
     q_all = plant.GetPositions(ctx)
-    names = arm_joint_names(kin.side)
+    names = kin.arm.joints
     for name, value in zip(names, q, strict=True):
         q_all[plant.GetJointByName(name).position_start()] = value
     plant.SetPositions(ctx, q_all)
-    gripper = plant.GetFrameByName(gripper_frame_name(kin.side))
+    gripper = plant.GetFrameByName(kin.arm.gripper)
     X_WF = gripper.CalcPoseInWorld(ctx).multiply(X_GF)
     J = plant.CalcJacobianSpatialVelocity(
         ctx, JacobianWrtVariable.kV, gripper, X_GF.translation(),
@@ -31,7 +30,7 @@ def _drake_frame(kin: ArmKinematics, q, X_GF: RigidTransform):
 
 @pytest.mark.parametrize("side", ["right", "left"])
 def test_the_chain_matches_drake_at_random_configurations_and_grasps(side):
-    kin = ArmKinematics(side)
+    kin = ArmKinematics("baxter", side)
     rng = np.random.default_rng(7)
     worst = 0.0
     for _ in range(50):
@@ -47,7 +46,7 @@ def test_the_chain_matches_drake_at_random_configurations_and_grasps(side):
 
 def test_the_jacobian_is_the_derivative_of_the_pose():
     """Column i of J is (ω; v) of F when joint i turns: finite differences of the pose."""
-    kin = ArmKinematics("right")
+    kin = ArmKinematics("baxter", "right")
     q = np.array([0.3, -0.4, 0.5, 1.1, -0.7, 0.6, 0.2])
     X_GF = RigidTransform([0.02, -0.03, 0.12])
     frame, h = kin.frame_state(q, X_GF), 1e-6
@@ -63,7 +62,7 @@ def test_the_jacobian_is_the_derivative_of_the_pose():
 
 
 def test_a_non_finite_q_gives_an_all_nan_frame():
-    kin = ArmKinematics("right")
+    kin = ArmKinematics("baxter", "right")
     frame = kin.frame_state(np.array([0.0, math.nan, 0, 0, 0, 0, 0]), RigidTransform())
     assert np.isnan(frame.R_WF).all() and np.isnan(frame.p_WF).all()
     assert np.isnan(frame.J_WF).all()
@@ -72,7 +71,7 @@ def test_a_non_finite_q_gives_an_all_nan_frame():
 def test_the_shoulder_is_taken_at_the_default_configuration():
     """Reading the chain leaves the plant's context at its defaults, where the reach check's
     shoulder point is taken."""
-    kin = ArmKinematics("right")
+    kin = ArmKinematics("baxter", "right")
     shoulder = kin.plant.GetJointByName("right_s1").frame_on_parent()
     at_default = shoulder.CalcPoseInWorld(kin.plant.CreateDefaultContext()).translation()
     assert np.array_equal(kin.p_WShoulder, at_default)

@@ -25,7 +25,7 @@ from ccb.errors import ControllerError
 from ccb.systems.composition import CompiledComposition
 from ccb.systems.kinematics import ArmKinematics
 
-KIN = ArmKinematics("right")
+KIN = ArmKinematics("baxter", "right")
 X_GF = RigidTransform(RollPitchYaw(0.3, -0.2, 0.5), [0.02, -0.01, 0.12])
 
 

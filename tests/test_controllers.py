@@ -30,7 +30,7 @@ from ccb.settings import ComposerSettings
 from ccb.stats import Outcome
 from ccb.systems.kinematics import ArmKinematics
 
-KIN = ArmKinematics("right")
+KIN = ArmKinematics("baxter", "right")
 X_GF = RigidTransform([0.0, 0.0, -0.11])  # a column's bottom site, 11 cm past the fingertips
 BASIS = default_basis()
 

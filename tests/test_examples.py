@@ -20,7 +20,7 @@ def test_the_example_scenario_sets_the_nested_settings():
 def test_the_example_scenario_builds_its_station():
     out = ccb("station", "--scenario", str(EXAMPLES / "scenario.yaml"), "--duration", "0.05")
     assert out.returncode == 0, out.stderr
-    assert out.stdout.startswith("station stool (seed 3): 5 parts")
+    assert out.stdout.startswith("station stool (seed 3, baxter): 5 parts")
 
 
 def test_the_example_goal_scene_plans_the_legs_only():

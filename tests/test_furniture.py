@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pydrake.geometry import SceneGraph
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.parsing import PackageMap
 from pydrake.multibody.plant import (
@@ -20,7 +21,7 @@ from ccb.errors import ModelError
 from ccb.models.furniture import (
     GRASP_FRAME,
     WORK_TABLE_HEIGHT,
-    WORK_TABLE_URL,
+    WORK_TABLE_SIZE,
     FurnitureSpec,
     add_furniture,
     decode_site_name,
@@ -29,6 +30,7 @@ from ccb.models.furniture import (
     load_furniture,
     make_parser,
     package_map_dir,
+    work_table_sdf,
 )
 
 GAP = 0.02  # [m] between footprints in the test layout
@@ -80,7 +82,7 @@ def world(request) -> World:
     plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=1e-3)
     plant.set_discrete_contact_approximation(DiscreteContactApproximation.kSap)
     parser = make_parser(plant)
-    (work_table,) = parser.AddModels(url=WORK_TABLE_URL)
+    (work_table,) = parser.AddModelsFromString(work_table_sdf(WORK_TABLE_SIZE), "sdf")
     plant.WeldFrames(
         plant.world_frame(),
         plant.GetFrameByName("work_table", work_table),
@@ -278,3 +280,28 @@ def test_grasp_rotation_is_top_down_for_any_yaw(world):
         world.plant.SetFreeBodyPose(plant_context, world.body(p.name), X_WP)
         X_WG = world.frame(p.name, GRASP_FRAME).CalcPoseInWorld(plant_context)
         assert X_WG.rotation().col(2)[2] < -0.999
+
+
+@pytest.mark.parametrize("size", [WORK_TABLE_SIZE, (0.6, 1.2)])
+def test_the_work_table_is_generated_at_its_size_with_its_top_at_the_model_frame(size):
+    plant = MultibodyPlant(time_step=0.0)
+    scene_graph = SceneGraph()
+    plant.RegisterAsSourceForSceneGraph(scene_graph)
+    (table,) = make_parser(plant).AddModelsFromString(work_table_sdf(size), "sdf")
+    plant.Finalize()
+    inspector = scene_graph.model_inspector()
+    body = plant.GetBodyByName("work_table", table)
+    boxes = {}
+    for g in plant.GetCollisionGeometriesForBody(body):
+        shape, X = inspector.GetShape(g), inspector.GetPoseInFrame(g)
+        half = np.array([shape.width(), shape.depth(), shape.height()]) / 2
+        boxes[inspector.GetName(g).split("::")[-1]] = (
+            X.translation() - half,
+            X.translation() + half,
+        )
+    lo, hi = boxes.pop("top_collision")
+    assert np.allclose(hi - lo, [*size, 0.04]) and np.allclose(hi, [size[0] / 2, size[1] / 2, 0])
+    assert len(boxes) == 4  # the legs: under the top, standing on the floor
+    for leg_lo, leg_hi in boxes.values():
+        assert np.all(leg_lo[:2] >= lo[:2]) and np.all(leg_hi[:2] <= hi[:2])
+        assert leg_lo[2] == pytest.approx(-WORK_TABLE_HEIGHT) and leg_hi[2] <= lo[2] + 1e-9

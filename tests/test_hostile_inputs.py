@@ -24,11 +24,13 @@ from pydrake.multibody.plant import MultibodyPlantConfig
 
 from ccb.diagrams.scenario import Placement, Scenario, load_scenario
 from ccb.errors import MAX_MESSAGE, ModelError, PlanningError, ScenarioError
-from ccb.models import baxter
 from ccb.models import furniture as furniture_module
+from ccb.models import model_cache
+from ccb.models.robot import load_robot
 from ccb.pddl import load_goal_scene
 
 NAMES = "abcdefghi"
+BAXTER = "package://example-robot-data/robots/baxter_description/urdf/baxter.urdf"
 
 
 def laughs(levels: int = 9) -> list[str]:
@@ -160,6 +162,26 @@ def test_a_furniture_yaml_with_aliases_is_a_model_error(tmp_path):
         furniture_module.load_furniture("aliased", [tmp_path])
 
 
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (anchors(9) + "name: laughing\n", "aliases (*name) are not allowed"),
+        ("name: a\nname: b\n", "duplicate key 'name'"),
+        ("arms: " + "[" * 50000 + "\n", "nested too deeply"),
+        ("name: big\n" + "#" * (1 << 20) + "\n", "larger than 1 MiB"),
+    ],
+    ids=["aliases", "duplicate", "nested", "huge"],
+)
+def test_a_hostile_robot_description_is_refused_at_once(tmp_path, text, message):
+    path = tmp_path / "robot.yaml"
+    path.write_text(text)
+    with pytest.raises(ModelError, match=re.escape(message)):
+        load_robot(path)
+    started = time.perf_counter()
+    line = refused(ccb("station", "--robot", str(path), "--duration", "0.01"))
+    assert message in line and time.perf_counter() - started < 30
+
+
 # ---- 2. every Scenario field is checked for type and range ---------------------------------
 
 
@@ -170,10 +192,12 @@ def sap(**fields) -> MultibodyPlantConfig:
 @pytest.mark.parametrize(
     ("fields", "message"),
     [
-        ({"arm_kp": "400"}, "arm_kp must be positive"),
-        ({"gripper_kd": math.nan}, "gripper_kd must be positive"),
-        ({"arm_kd": math.inf}, "arm_kd must be positive"),
-        ({"arm_kp": True}, "arm_kp must be positive"),
+        ({"robot": 42}, "robot must be a name or a YAML file, not 42"),
+        ({"robot": "nope"}, "unknown robot 'nope'; choose one of baxter, panda"),
+        ({"robot": "/no/such/robot.yaml"}, "the robot description '/no/such/robot.yaml' is not"),
+        ({"arm": "middle"}, "robot 'baxter' has no arm 'middle'; it has: right, left"),
+        ({"robot": "panda", "arm": "right"}, "robot 'panda' has no arm 'right'; it has: panda"),
+        ({"arm": None}, "arm must be an arm's name, not None"),
         ({"seed": True}, "seed must be a non-negative integer"),
         ({"seed": 1.0}, "seed must be a non-negative integer"),
         ({"seed": 10**5000}, "seed must be below 2\\*\\*64"),
@@ -189,7 +213,7 @@ def sap(**fields) -> MultibodyPlantConfig:
         ({"plant_config": sap(contact_surface_representation="x")}, "contact_surface_repr"),
         ({"work_table_x": math.nan}, "work_table_x must be"),
         ({"work_table_height": math.inf}, "work_table_height must be positive"),
-        ({"placement": None}, "placement must be a Placement"),
+        ({"placement": "wide"}, "placement must be a Placement"),
         ({"placement": Placement(reach_center=[math.nan, 0.0])}, "reach_center must be"),
         ({"placement": Placement(reach_center=[0.0])}, "reach_center must be"),
         ({"placement": Placement(reach_radius=math.nan)}, "reach_radius must be positive"),
@@ -268,7 +292,7 @@ def test_a_cache_dir_that_is_a_file_is_one_sentence(tmp_path):
     (tmp_path / "file").write_text("not a directory\n")
     env = {**os.environ, "CCB_CACHE_DIR": str(tmp_path / "file")}
     line = refused(ccb("station", "--duration", "0.01", env=env))
-    assert "cannot write the Baxter model cache" in line and "Not a directory" in line
+    assert "cannot write the robot model cache" in line and "Not a directory" in line
 
 
 def test_a_cache_dir_that_is_not_utf8_is_refused(tmp_path):
@@ -309,7 +333,7 @@ def test_a_mesh_corrupted_in_place_is_rebuilt_in_a_cache_dir_with_odd_characters
     out = ccb("station", "--duration", "0.01", env=cache_env(root), timeout=180)
     assert out.returncode == 0, out.stderr.decode(errors="replace")[-2000:]
     target, _ = manifest_of(root)
-    mesh = target / "meshes" / "torso" / "base_link.obj"
+    mesh = target / "robots" / "baxter_description" / "meshes" / "torso" / "base_link.obj"
     good = mesh.read_bytes()
     corrupt = good.translate(bytes.maketrans(b"0123456789", b"7777777777"))  # same size
     assert len(corrupt) == len(good) and corrupt != good
@@ -318,7 +342,7 @@ def test_a_mesh_corrupted_in_place_is_rebuilt_in_a_cache_dir_with_odd_characters
     assert out.returncode == 0, out.stderr.decode(errors="replace")[-2000:]
     assert mesh.read_bytes() == good  # rebuilt, not silently used
     _, manifest = manifest_of(root)
-    assert manifest["files"]["meshes/torso/base_link.obj"] == sha256(mesh)
+    assert manifest["files"]["robots/baxter_description/meshes/torso/base_link.obj"] == sha256(mesh)
     assert sorted(p.name for p in root.iterdir()) == [target.name]  # no .tmp- or .stale-
 
 
@@ -326,7 +350,7 @@ def test_a_mesh_corrupted_in_place_is_rebuilt_in_a_cache_dir_with_odd_characters
 def built_cache(tmp_path_factory) -> Path:
     """A cache of its own, converted once (in a process of its own) for the manifest tests."""
     root = tmp_path_factory.mktemp("cache")
-    code = "from ccb.models.baxter import baxter_model; baxter_model()"
+    code = f"from ccb.models.model_cache import converted_model; converted_model({BAXTER!r})"
     out = subprocess.run(
         [sys.executable, "-c", code], env=cache_env(root), capture_output=True, timeout=180
     )
@@ -337,11 +361,14 @@ def built_cache(tmp_path_factory) -> Path:
 @pytest.mark.parametrize(
     "damage",
     [
-        lambda m: {**m, "base_height": "high"},  # was a TypeError deep in Drake
-        lambda m: {**m, "effort_limits": {}},  # was a KeyError in add_baxter
+        lambda m: {**m, "effort_limits": {"right_s0": "high"}},  # a TypeError deep in Drake
+        lambda m: {**m, "effort_limits": {"right_s0": -1.0}},
+        lambda m: {k: v for k, v in m.items() if k != "effort_limits"},  # a KeyError
+        lambda m: {**m, "format": m["format"] - 1},  # another converter's cache
+        lambda m: {**m, "files": {**m["files"], "../../escape.obj": "0" * 64}},
         lambda m: "[1, 2",  # truncated JSON
     ],
-    ids=["base_height", "effort_limits", "truncated"],
+    ids=["effort_type", "effort_sign", "effort_missing", "format", "escape", "truncated"],
 )
 def test_a_malformed_manifest_is_rebuilt(built_cache, monkeypatch, damage):
     target, manifest = manifest_of(built_cache)
@@ -350,13 +377,14 @@ def test_a_malformed_manifest_is_rebuilt(built_cache, monkeypatch, damage):
         damaged if isinstance(damaged, str) else json.dumps(damaged)
     )
     monkeypatch.setenv("CCB_CACHE_DIR", str(built_cache))
-    baxter.baxter_model.cache_clear()
+    model_cache._converted.cache_clear()
     try:
-        model = baxter.baxter_model()
+        model = model_cache.converted_model(BAXTER)
     finally:
-        baxter.baxter_model.cache_clear()
+        model_cache._converted.cache_clear()
     assert manifest_of(built_cache)[1] == manifest
-    assert isinstance(model.base_height, float) and len(model.effort_limits) == 14
+    assert model.effort_limits == manifest["effort_limits"] and len(model.effort_limits) == 20
+    assert model.effort_limits["right_s0"] == 50.0
 
 
 @pytest.mark.parametrize("kind", ["/dev/zero", "fifo"])

@@ -446,11 +446,12 @@ def test_a_plant_step_of_ten_seconds_is_refused():
 
 
 def test_the_left_arm_either_assembles_or_is_refused(tmp_path):
-    """`supervisor: {arm: left}` was accepted, and every trial failed: the placement is the
-    right gripper's reach, so the left arm found no IK solution for any pre-grasp."""
+    """`supervisor: {arm: left}` was accepted, and every trial failed: the placement was the
+    right gripper's reach, so the left arm found no IK solution for any pre-grasp. The arm is
+    now the scenario's `arm`, and the placement that arm's workspace."""
     d = piece(tmp_path / "p")
     scenario = tmp_path / "left.yaml"
-    scenario.write_text("supervisor: {arm: left}\n")
+    scenario.write_text("arm: left\n")
     out = ccb(
         "assemble", "bench", "--furniture-path", str(d), "--scenario", str(scenario), "--quiet",
         "--json", str(tmp_path / "a.json"),
@@ -552,10 +553,14 @@ def test_add_composition_takes_a_label_and_refuses_a_bad_one():
     from ccb.systems.kinematics import ArmKinematics
 
     builder, port = _builder()  # was: AttributeError 'str' object has no 'priority'
-    added = add_composition(builder, "pos <| rot", _controllers(), ArmKinematics("right"), port)
+    added = add_composition(
+        builder, "pos <| rot", _controllers(), ArmKinematics("baxter", "right"), port
+    )
     assert list(added.goal_inputs) == ["rot", "pos"]
     with pytest.raises(ControllerError):
-        add_composition(builder, "pos <| <|", _controllers(), ArmKinematics("right"), port)
+        add_composition(
+            builder, "pos <| <|", _controllers(), ArmKinematics("baxter", "right"), port
+        )
 
 
 def test_one_composition_twice_with_two_suffixes_builds():
@@ -567,7 +572,7 @@ def test_one_composition_twice_with_two_suffixes_builds():
     builder, port = _builder()
     for suffix in ("_a", "_b"):
         add_composition(
-            builder, Composition.parse("pos <| rot"), _controllers(), ArmKinematics("right"),
-            port, suffix=suffix,
+            builder, Composition.parse("pos <| rot"), _controllers(),
+            ArmKinematics("baxter", "right"), port, suffix=suffix,
         )  # fmt: skip
     builder.Build()

@@ -26,7 +26,7 @@ from ccb.systems.composition import NullspaceComposition
 from ccb.systems.controllers import ControllerSystem
 from ccb.systems.kinematics import ArmKinematics
 
-KIN = ArmKinematics("right")
+KIN = ArmKinematics("baxter", "right")
 GRASP = RigidTransform([0.0, 0.0, 0.1])  # F 10 cm ahead of the gripper frame [m]
 SETTINGS = ComposerSettings()
 # An outstretched arm whose gripper cannot move along one direction: σ_min(J_v) ≈ 0.

@@ -10,17 +10,15 @@ from pydrake.systems.analysis import Simulator
 from ccb.diagrams.scenario import Scenario, load_scenario
 from ccb.diagrams.station import arm_positions, build_station, hold_inputs, sample_placement
 from ccb.errors import ScenarioError
-from ccb.models.baxter import (
-    NEUTRAL_ARM_Q,
-    SIDES,
-    arm_joint_names,
-    baxter_control_plant,
-    finger_joint_names,
-    gripper_frame_name,
-)
 from ccb.models.furniture import furniture_names, load_furniture
+from ccb.models.robot import load_robot
+from ccb.models.robot_plant import control_plant
 
-TABLE_TOP = Scenario().work_table_height
+BAXTER = load_robot("baxter")
+SIDES = BAXTER.arm_names  # right, left
+RIGHT = BAXTER.arm("right")
+NEUTRAL_ARM_Q = RIGHT.neutral
+TABLE_TOP = Scenario().workspace().work_table_height
 
 
 @pytest.fixture(scope="module", params=furniture_names())
@@ -43,10 +41,11 @@ def test_baxter_has_fourteen_actuated_arm_joints_and_grippers(station):
     plant = station.plant
     actuated = {
         plant.get_joint_actuator(i).joint().name()
-        for i in plant.GetJointActuatorIndices(station.baxter)
+        for i in plant.GetJointActuatorIndices(station.robot_instance)
     }
-    arm = {n for side in SIDES for n in arm_joint_names(side)}
-    fingers = {n for side in SIDES for n in finger_joint_names(side)}
+    assert station.robot == BAXTER and SIDES == ("right", "left")
+    arm = {n for side in SIDES for n in BAXTER.arm(side).joints}
+    fingers = {n for side in SIDES for n in BAXTER.arm(side).fingers.joints}
     assert arm <= actuated and fingers <= actuated
     assert len(actuated) == 18
     for name in arm:
@@ -71,7 +70,7 @@ def test_holding_still_tracks_the_command_and_parts_stay_on_the_table(station):
     simulator = simulate(station, 2.0)
     context = simulator.get_context()
     for side in SIDES:
-        assert np.abs(arm_positions(station, context, side) - NEUTRAL_ARM_Q).max() < 1e-3
+        assert np.abs(arm_positions(station, context, side) - BAXTER.arm(side).neutral).max() < 1e-3
     plant_context = station.plant.GetMyContextFromRoot(context)
     for part in station.spec.parts:
         z = station.part_body(part.name).EvalPoseInWorld(plant_context).translation()[2]
@@ -86,7 +85,7 @@ def test_an_active_grasp_weld_makes_the_part_follow_the_gripper(station):
     def grasp(context):
         # Put the part in the open gripper, as a grasp step leaves it, then weld and move.
         plant_context = station.plant.GetMyMutableContextFromRoot(context)
-        for name, q in zip(arm_joint_names("right"), q_up, strict=True):
+        for name, q in zip(RIGHT.joints, q_up, strict=True):
             station.plant.GetJointByName(name).set_angle(plant_context, q)
         X_WG = start["X_WG"] = station.gripper_frame("right").CalcPoseInWorld(plant_context)
         X_PG = station.frame(part, "grasp").GetFixedPoseInBodyFrame()
@@ -135,24 +134,25 @@ def test_default_context_starts_with_every_weld_inactive(station):
 def _gripper_can_reach(plant, X_WG) -> bool:
     """IK for the right gripper frame at X_WG, within 2 mm and 0.02 rad."""
     ik = InverseKinematics(plant)
-    frame = plant.GetFrameByName(gripper_frame_name("right"))
+    frame = plant.GetFrameByName(RIGHT.gripper)
     p = X_WG.translation()
     ik.AddPositionConstraint(frame, [0, 0, 0], plant.world_frame(), p - 2e-3, p + 2e-3)
     ik.AddOrientationConstraint(
         frame, RigidTransform().rotation(), plant.world_frame(), X_WG.rotation(), 0.02
     )
     q0 = plant.GetPositions(plant.CreateDefaultContext())
+    arm = [plant.GetJointByName(n).position_start() for n in RIGHT.joints]
     rng = np.random.default_rng(0)
     for _ in range(10):  # a local solver: retry from a few perturbed neutral poses
         if Solve(ik.prog(), q0).is_success():
             return True
-        q0[:7] = np.array(NEUTRAL_ARM_Q) + rng.uniform(-0.5, 0.5, 7)
+        q0[arm] = np.array(NEUTRAL_ARM_Q) + rng.uniform(-0.5, 0.5, 7)
     return False
 
 
 @pytest.mark.parametrize("furniture", furniture_names())
 def test_random_placements_are_collision_free_and_reachable(furniture):
-    plant, _ = baxter_control_plant()
+    plant = control_plant(BAXTER)
     spec = load_furniture(furniture)
     for seed in range(20):
         scenario = Scenario(furniture=furniture, seed=seed)

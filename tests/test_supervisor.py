@@ -19,7 +19,7 @@ from ccb.diagrams.assembly import Fault
 from ccb.diagrams.scenario import load_scenario
 from ccb.diagrams.station import ConnectionWeld, GraspWeld, Welds, build_station
 from ccb.errors import ControllerError, ExecutionError, ModelError
-from ccb.models.baxter import FINGER_OPEN, NEUTRAL_ARM_Q, arm_joint_names, finger_opening_for
+from ccb.models.robot import load_robot
 from ccb.pddl import Action, Plan
 from ccb.settings import CONTROLLER_PERIOD, SupervisorSettings
 from ccb.systems.composition import STATUS_FIELDS, composition_status
@@ -37,6 +37,9 @@ PICK_UP = Action("pick-up", ("column",))
 INSERT = Action("insert", ("column", "base"))
 PLAN = Plan((PICK_UP, INSERT, Action("pick-up", ("seat",))), 0.0)
 PERIOD = CONTROLLER_PERIOD  # [s]
+RIGHT = load_robot("baxter").arm("right")
+NEUTRAL_ARM_Q = RIGHT.neutral
+FINGER_OPEN = RIGHT.fingers.open
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +49,7 @@ def station():
 
 @pytest.fixture(scope="module")
 def kinematics():
-    return ArmKinematics("right")
+    return ArmKinematics("baxter", "right")
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +85,7 @@ class Rig:
     def arm(self, q) -> None:
         self.q = np.asarray(q, dtype=float)
         self.sup.GetInputPort("arm_state").FixValue(self.context, np.r_[self.q, np.zeros(7)])
-        for name, angle in zip(arm_joint_names("right"), self.q, strict=True):
+        for name, angle in zip(RIGHT.joints, self.q, strict=True):
             self.plant.GetJointByName(name).set_angle(self.plant_context, angle)
         self._fix_poses()
 
@@ -267,7 +270,7 @@ def test_gripper_close_on_the_part_grasps_it(rig):
     rig.at_gripper("column")
     s = rig.at(0, 3)
     width = rig.station.spec.part("column").grip_width
-    assert s.mode is Mode.GRIPPER_CLOSE and s.gripper == finger_opening_for(width)
+    assert s.mode is Mode.GRIPPER_CLOSE and s.gripper == RIGHT.fingers.opening_for(width)
     assert rig.after(0.9 * rig.settings.gripper_time).holding is None
     s = rig.after(1.1 * rig.settings.gripper_time)
     assert s.holding == "column" and s.welds == {Welds.grasp_name("right", "column")}
@@ -422,7 +425,6 @@ def test_connect_attempts_are_bounded(station, kinematics):
 @pytest.mark.parametrize(
     "settings, message",
     [
-        (dict(arm="middle"), "arm is one of"),
         (dict(pick_up=""), "pick_up names an action"),
         (dict(in_hand=0.0), "in_hand must be positive"),
         (dict(branch_jump=-0.5), "branch_jump must be positive"),
@@ -434,9 +436,16 @@ def test_settings_are_checked(settings, message):
         SupervisorSettings(**settings)
 
 
-def test_the_kinematics_are_those_of_the_arm(station):
-    with pytest.raises(ControllerError, match="drives the left arm"):
-        Rig(station, ArmKinematics("right"), arm="left")
+def test_the_kinematics_are_those_of_the_stations_robot(station):
+    with pytest.raises(ControllerError, match="kinematics are of robot 'panda', not the station's"):
+        Rig(station, ArmKinematics("panda"))
+
+
+def test_the_supervisor_drives_the_arm_of_its_kinematics(station):
+    left = Rig(station, ArmKinematics("baxter", "left")).sup
+    assert left.arm == "left" and left.grasp_weld("column") == "grasp/left/column"
+    assert left.fingers == load_robot("baxter").arm("left").fingers
+    assert left.state(left.CreateDefaultContext()).gripper == left.fingers.open
 
 
 def test_events_read_as_the_log_and_match_as_faults_spell_them():
