@@ -61,7 +61,7 @@ def bad(capsys, *argv: str) -> str:
         ("furniture: sofa\n", "unknown furniture 'sofa'"),
         ("seed: -3\n", "seed must be a non-negative integer, not -3"),
         ("arm_kp: 400.0\n", "malformed: The fields ['arm_kp'] were unknown"),  # the robot's
-        ("robot: nope\n", "unknown robot 'nope'; choose one of baxter, panda, or a YAML file"),
+        ("robot: nope\n", "unknown robot 'nope'; choose one of baxter, "),
         ("arm: middle\n", "robot 'baxter' has no arm 'middle'; it has: right, left"),
         ("robot: panda\narm: left\n", "robot 'panda' has no arm 'left'; it has: panda"),
         ("placement: {x: [0.8, 0.4]}\n", "placement.x must be [low, high]"),

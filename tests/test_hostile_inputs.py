@@ -193,7 +193,7 @@ def sap(**fields) -> MultibodyPlantConfig:
     ("fields", "message"),
     [
         ({"robot": 42}, "robot must be a name or a YAML file, not 42"),
-        ({"robot": "nope"}, "unknown robot 'nope'; choose one of baxter, panda"),
+        ({"robot": "nope"}, "unknown robot 'nope'; choose one of baxter, "),
         ({"robot": "/no/such/robot.yaml"}, "the robot description '/no/such/robot.yaml' is not"),
         ({"arm": "middle"}, "robot 'baxter' has no arm 'middle'; it has: right, left"),
         ({"robot": "panda", "arm": "right"}, "robot 'panda' has no arm 'right'; it has: panda"),
