@@ -185,6 +185,11 @@ class Controller:
     def _extra_params(self) -> tuple[float, ...]:
         return ()
 
+    def goal_length(self, n: int) -> int:
+        """The entries of a joint goal for an arm of n joints: `goal_size`, or n for a
+        controller of every joint (J = I)."""
+        return n if self.kernel == task_kernel.JOINT else self.goal_size
+
     def packed_goal(self, goal, n: int) -> np.ndarray:
         """`goal` as the compiled task reads it, for n arm joints: a frame goal packed
         (`FrameGoal.packed`), a joint goal as a vector of its `goal_size` angles [rad].
@@ -193,7 +198,7 @@ class Controller:
         self._check_joints(n)
         if self.goal_type != "joint":
             return FrameGoal.of(goal).packed
-        size = n if self.kernel == task_kernel.JOINT else self.goal_size  # J = I: n angles
+        size = self.goal_length(n)
         packed = np.atleast_1d(_array(goal, f"a {self.kind} goal")).ravel()
         if packed.shape != (size,):
             raise ControllerError(
@@ -498,7 +503,7 @@ class JointController(Controller):
     max_step: float = 0.1  # [rad] per update, on the largest joint
     kind: ClassVar[str] = "joint"
     goal_type: ClassVar[str] = "joint"
-    goal_size: ClassVar[int] = 7
+    goal_size: ClassVar[int] = 0  # every arm joint: `goal_length(n)`
     kernel: ClassVar[int] = task_kernel.JOINT
 
 

@@ -222,7 +222,7 @@ class WalkoutConfig:
         if not isinstance(self.robot, RobotDescription):
             raise ControllerError(f"the walkout robot must be a description, not {self.robot!r}")
         try:
-            self.robot.arm(self.arm)
+            self.robot.validate().arm(self.arm)
         except ModelError as e:
             raise ControllerError(str(e)) from None
         per_update = self.settings.period / self.time_step

@@ -470,11 +470,12 @@ _TABLE_CONTACT = (
 )
 
 
-def work_table_sdf(size=WORK_TABLE_SIZE) -> str:
+def work_table_sdf(size=WORK_TABLE_SIZE, height: float = WORK_TABLE_HEIGHT) -> str:
     """SDFormat text of the work table: a top of `size` (x, y) [m], 0.04 m thick, on four
-    0.05 m legs 0.72 m long; the model frame is at the centre of the top's upper surface
-    (z = 0). Not static: the station welds it."""
+    0.05 m legs down to the floor `height` [m] below its surface; the model frame is at the
+    centre of the top's upper surface (z = 0). Not static: the station welds it."""
     sx, sy = (float(v) for v in size)
+    leg = max(float(height) - 0.04, 0.01)  # [m]
 
     def box(name: str, xyz, dims, rgba: str) -> str:
         pose = f"<pose>{xyz[0]:g} {xyz[1]:g} {xyz[2]:g} 0 0 0</pose>"
@@ -490,8 +491,8 @@ def work_table_sdf(size=WORK_TABLE_SIZE) -> str:
     shapes = [box("top", (0, 0, -0.02), (sx, sy, 0.04), "0.72 0.62 0.48 1")]
     corners = ((1, 1), (-1, 1), (-1, -1), (1, -1))
     for i, (a, b) in enumerate(corners):
-        xyz = (a * (sx / 2 - 0.05), b * (sy / 2 - 0.05), -0.4)
-        shapes.append(box(f"leg{i}", xyz, (0.05, 0.05, 0.72), "0.55 0.55 0.57 1"))
+        xyz = (a * (sx / 2 - 0.05), b * (sy / 2 - 0.05), -0.04 - leg / 2)
+        shapes.append(box(f"leg{i}", xyz, (0.05, 0.05, leg), "0.55 0.55 0.57 1"))
     return (
         '<?xml version="1.0"?><sdf version="1.9" xmlns:drake="http://drake.mit.edu">'
         '<model name="work_table"><link name="work_table"><inertial><pose>0 0 -0.08 0 0 0</pose>'

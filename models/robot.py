@@ -180,7 +180,7 @@ class RobotDescription:
         for field in ("model", "base_frame"):
             if not (isinstance(getattr(self, field), str) and getattr(self, field)):
                 raise ModelError(f"{what} needs a {field}")
-        _pose(self.base_pose, f"{what}'s base_pose")
+        _pose(self.base_pose, f"the base_pose of {what}")
         for joint, value in self.freeze.items():
             if not is_finite(value):
                 raise ModelError(f"{what} freezes {joint!r} at a non-number {value!r}")
@@ -188,9 +188,9 @@ class RobotDescription:
             raise ModelError(f"{what} has no arms")
         names = [a.name for a in self.arms]
         if len(set(names)) != len(names) or not all(isinstance(n, str) and n for n in names):
-            raise ModelError(f"{what}'s arms need distinct names, not {names}")
+            raise ModelError(f"the arms of {what} need distinct names, not {names}")
         for arm in self.arms:
-            _check_arm(arm, f"{what}'s arm {arm.name!r}")
+            _check_arm(arm, f"arm {arm.name!r} of robot {self.name!r}")
         return self
 
 
@@ -207,20 +207,20 @@ def _check_arm(arm: ArmDescription, what: str) -> None:
         raise ModelError(f"{what} must name 6 or 7 distinct joints, not {arm.joints}")
     if not arm.gripper_frame:
         raise ModelError(f"{what} needs a gripper_frame")
-    _pose(arm.gripper_offset, f"{what}'s gripper_offset")
+    _pose(arm.gripper_offset, f"the gripper_offset of {what}")
     if len(arm.neutral) != n or not all(is_finite(v) for v in arm.neutral):
-        raise ModelError(f"{what}'s neutral pose must be {n} finite angles [rad]")
+        raise ModelError(f"the neutral pose of {what} must be {n} finite angles [rad]")
     for gain in ("kp", "kd"):
         if not (is_finite(getattr(arm, gain)) and getattr(arm, gain) > 0):
-            raise ModelError(f"{what}'s {gain} must be positive")
+            raise ModelError(f"the {gain} of {what} must be positive")
     f = arm.fingers
     if len(f.signs) != len(f.joints) or not all(s in (1.0, -1.0) for s in f.signs):
-        raise ModelError(f"{what}'s fingers need a sign (1 or -1) for each finger joint")
+        raise ModelError(f"the fingers of {what} need a sign (1 or -1) for each finger joint")
     if not all(is_finite(v) for v in (f.open, f.closed, f.gap_closed, f.kp, f.kd)) or not (
         0 <= f.closed <= f.open and f.gap_closed >= 0 and f.kp > 0 and f.kd > 0
     ):
         raise ModelError(
-            f"{what}'s fingers need 0 <= closed <= open [m], gap_closed >= 0 and positive gains"
+            f"the fingers of {what} need 0 <= closed <= open [m], gap_closed >= 0, positive gains"
         )
     w = arm.workspace
     if not (
@@ -229,14 +229,14 @@ def _check_arm(arm: ArmDescription, what: str) -> None:
         and all(is_finite(v) and v > 0 for v in w.work_table_size)
         and w.work_table_height > 0
     ):
-        raise ModelError(f"{what}'s work table needs a finite x, a height and a size > 0 [m]")
+        raise ModelError(f"the work table of {what} needs a finite x, a height and a size > 0 [m]")
     p = w.placement
     for name in ("x", "y", "reach_center", "yaw", "jig_x", "jig_y", "jig_yaw"):
         value = getattr(p, name)
         if len(value) != 2 or not all(is_real(v) and math.isfinite(v) for v in value):
-            raise ModelError(f"{what}'s placement.{name} must be two finite numbers")
+            raise ModelError(f"placement.{name} of {what} must be two finite numbers")
     if not (is_integer(p.max_tries) and p.max_tries > 0 and is_finite(p.reach_radius)):
-        raise ModelError(f"{what}'s placement needs a reach_radius and max_tries > 0")
+        raise ModelError(f"the placement of {what} needs a reach_radius and max_tries > 0")
 
 
 def robot_names() -> tuple[str, ...]:

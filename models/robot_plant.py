@@ -168,7 +168,7 @@ def add_robot(plant, parser, robot: RobotDescription, frozen: dict[str, float] |
     plant.set_gravity_enabled(model, robot.gravity)
     freeze_joints(plant, model, {**robot.freeze, **(frozen or {})}, mimics)
     actuated = _actuators(plant, model)
-    # The model's own actuators (a URDF's transmissions) are the fingers'.
+    # The model's own actuators (a URDF's transmissions) drive fingers or arm joints.
     for arm in robot.arms:
         gains = PdControllerGains(p=arm.fingers.kp, d=arm.fingers.kd)
         for name, actuator in actuated.items():
@@ -180,7 +180,9 @@ def add_robot(plant, parser, robot: RobotDescription, frozen: dict[str, float] |
             if joint.num_positions() == 0:  # frozen
                 continue
             joint.set_default_angle(q0)
-            actuator = plant.AddJointActuator(name, joint, effort.get(name, math.inf))
+            actuator = actuated.get(name)  # a URDF's transmission, else ours
+            if actuator is None:
+                actuator = plant.AddJointActuator(name, joint, effort.get(name, math.inf))
             actuator.set_controller_gains(PdControllerGains(p=arm.kp, d=arm.kd))
         f = arm.fingers
         for name, sign in zip(f.joints, f.signs, strict=True):

@@ -321,7 +321,8 @@ class CompiledComposition(NullspaceComposition):
         self._goals = []
         for name, controller in zip(composition.priority, self._controllers, strict=True):
             if controller.goal_type == "joint":
-                port = self.DeclareVectorInputPort(f"goal_{name}", controller.goal_size)
+                size = controller.goal_length(kinematics.num_joints)
+                port = self.DeclareVectorInputPort(f"goal_{name}", size)
             else:
                 port = self.DeclareAbstractInputPort(
                     f"goal_{name}", AbstractValue.Make(FrameGoal(np.eye(4)))

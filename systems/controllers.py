@@ -43,14 +43,14 @@ class ControllerSystem(LeafSystem):
         n = kinematics.num_joints
         self._arm_state = self.DeclareVectorInputPort("arm_state", 2 * n)
         if controller.goal_type == "joint":
-            self._goal = self.DeclareVectorInputPort("goal", controller.goal_size)
+            self._goal = self.DeclareVectorInputPort("goal", controller.goal_length(n))
         else:
             self._goal = self.DeclareAbstractInputPort(
                 "goal", AbstractValue.Make(FrameGoal(np.eye(4)))
             )
         self._grasp = self.DeclareAbstractInputPort("grasp", AbstractValue.Make(RigidTransform()))
         self._n = n
-        self._scalar_goal = controller.goal_type == "joint" and controller.goal_size == 1
+        self._scalar_goal = controller.goal_type == "joint" and controller.goal_length(n) == 1
         placeholder = TaskStep(np.zeros((1, n)), np.zeros(1), 0.0, 0.0, False)
         self._task = self.DeclareAbstractOutputPort(
             "task", lambda: AbstractValue.Make(placeholder), self._calc_task

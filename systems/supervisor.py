@@ -201,12 +201,11 @@ class Supervisor(LeafSystem):
             for name in composition.priority:
                 controller = self.controller(name)
                 if controller.goal_type == "joint":
+                    size = controller.goal_length(kinematics.num_joints)
                     self.DeclareVectorOutputPort(
-                        f"goal_{i}_{name}",
-                        controller.goal_size,
-                        self._joint_goal(name, controller.goal_size),
+                        f"goal_{i}_{name}", size, self._joint_goal(name, size),
                         prerequisites_of_calc=st,
-                    )
+                    )  # fmt: skip
                 else:
                     self.DeclareAbstractOutputPort(
                         f"goal_{i}_{name}",

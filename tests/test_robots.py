@@ -6,6 +6,9 @@ estimates made on another robot."""
 
 import dataclasses
 import math
+import re
+import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -32,37 +35,22 @@ from ccb.models.robot import DEFAULT_ROBOT, load_robot, robot_names
 from ccb.stats import Outcome
 from ccb.systems.kinematics import ArmKinematics
 
-# The UR5 of example-robot-data: six joints, no fingers. Its URDF welds base_link to a
-# `world` link, which the description's base_pose replaces. tool0 is the flange frame, z out
-# of the flange; G sits 0.15 m further out, where a tool's fingertips would be, so that a
-# part held at its grasp point clears the wrist. Its base stands level with the table top,
-# at its near edge; the parts lie within 0.75 m of the base.
-UR5 = """\
-name: ur5
-model: package://example-robot-data/robots/ur_description/urdf/ur5_robot.urdf
-base_frame: base_link
-base_pose: {xyz: [0.0, 0.0, 0.76]}
-body_links: [base_link]   # its hull meets the upper arm's at many configurations
-arms:
-  - name: ur5
-    joints: [shoulder_pan_joint, shoulder_lift_joint, elbow_joint, wrist_1_joint,
-             wrist_2_joint, wrist_3_joint]
-    gripper_frame: tool0
-    gripper_offset: {xyz: [0.0, 0.0, 0.15]}
-    fingers: {joints: [], signs: []}
-    neutral: [0.0, -1.57, 1.57, -1.57, -1.57, 0.0]   # the tool down, in front of the base
-    workspace:
-      work_table_x: 0.5
-      work_table_height: 0.76
-      work_table_size: [0.6, 1.2]
-      placement:
-        x: [0.30, 0.65]
-        y: [-0.50, 0.50]
-        reach_center: [0.0, 0.0]
-        reach_radius: 0.75
-        jig_x: [0.45, 0.46]
-        jig_y: [-0.02, 0.02]
-"""
+# The UR5 of example-robot-data, as the README's how-to writes it: six joints, no fingers.
+# Its URDF welds base_link to a `world` link, which the description's base_pose replaces.
+# tool0 is the flange frame, z out of the flange; G sits 0.15 m further out, where a tool's
+# fingertips would be, so that a part held at its grasp point clears the wrist. Its base
+# stands level with the table top, at its near edge; the parts lie within 0.75 m of it.
+README = Path(__file__).resolve().parent.parent / "README.md"
+
+
+def _readme_robot() -> str:
+    """The README's robot description: its YAML block that starts with `name: ur5`."""
+    blocks = re.findall(r"\n( *)```yaml\n(.*?)\n\1```", README.read_text(encoding="utf-8"), re.S)
+    (block,) = [text for _, text in blocks if text.lstrip().startswith("name: ur5")]
+    return textwrap.dedent(block) + "\n"
+
+
+UR5 = _readme_robot()
 ARMS = [("baxter", "right"), ("baxter", "left"), ("panda", "panda"), ("ur5", "ur5")]
 
 
@@ -249,6 +237,21 @@ def test_a_robot_described_in_one_yaml_builds_a_station_and_runs_a_composition(u
     assert len(result["q_end"]) == 6
 
 
+def test_a_six_joint_arm_gets_an_assembly_diagram_with_six_angle_joint_goals(ur5_yaml):
+    from ccb.diagrams.assembly import build_assembly_diagram
+    from ccb.models.furniture import load_furniture
+    from ccb.pddl import plan
+
+    scenario, basis = Scenario(robot=str(ur5_yaml)), default_basis()
+    found = plan(load_furniture("swivel_chair"), basis=basis)
+    ranked = {"insert": [(c, 0.5) for c in basis.action_space("insert")]}  # any order
+    diagram = build_assembly_diagram(scenario, found, ranked, basis)
+    supervisor = diagram.supervisor
+    assert supervisor.GetOutputPort("goal_0_joint").size() == 6  # the moves' joint goal
+    assert supervisor.GetInputPort("arm_state").size() == 12
+    diagram.CreateDefaultContext()
+
+
 def test_the_third_robot_walks_out(ur5_yaml):
     worker = WalkoutWorker(WalkoutConfig(robot=str(ur5_yaml), fidelity="dynamic", steps=60))
     r = worker.run("rot ◁ pos", 0, seed=0)
@@ -290,12 +293,18 @@ def test_a_malformed_description_is_one_sentence(tmp_path, text, message):
     ("edit", "message"),
     [
         (lambda t: t.replace("wrist_1_joint,", ""), "must name 6 or 7 distinct joints"),
-        (lambda t: t.replace("-1.57, 0.0]", "-1.57]"), "neutral pose must be 6 finite angles"),
+        (lambda t: t.replace("-1.57, 0.0]", "-1.57]"), "must be 6 finite angles"),
         (lambda t: t.replace("signs: []", "signs: [1.0]"), "need a sign (1 or -1) for each"),
-        (lambda t: t.replace("    neutral:", "    kp: .inf\n    neutral:"), "kp must be positive"),
-        (lambda t: t.replace("signs: []}", "signs: [], kd: 0.0}"), "and positive gains"),
+        (
+            lambda t: t.replace("    neutral:", "    kp: .inf\n    neutral:"),
+            "kp of arm 'ur5' of robot 'ur5' must be positive",
+        ),
+        (lambda t: t.replace("signs: []}", "signs: [], kd: 0.0}"), "positive gains"),
         (lambda t: t.replace("work_table_size: [0.6, 1.2]", "work_table_size: [0.6]"), "size"),
-        (lambda t: t.replace("x: [0.30, 0.65]", "x: [0.30]"), "placement.x must be two"),
+        (
+            lambda t: t.replace("x: [0.30, 0.65]", "x: [0.30]"),
+            "placement.x of arm 'ur5' of robot 'ur5' must be two",
+        ),
         (lambda t: t.replace("{xyz: [0.0, 0.0, 0.76]}", "{xyz: [0.0, .nan, 0.76]}"), "base_pose"),
     ],
 )
