@@ -450,7 +450,7 @@ def test_a_walkout_robot_with_bad_gains_is_refused():
     """The arm's gains are its description's (they were WalkoutConfig.arm_kp, arm_kd)."""
     panda = load_robot("panda")
     bad = dataclasses.replace(panda, arms=[dataclasses.replace(panda.arms[0], kd=-40.0)])
-    with pytest.raises(ModelError, match="kd must be positive"):
+    with pytest.raises(ControllerError, match="kd of arm 'panda' of robot 'panda' must be"):
         WalkoutWorker(WalkoutConfig(robot=bad, fidelity="kinematic"))
 
 
