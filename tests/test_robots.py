@@ -172,7 +172,8 @@ def test_a_panda_station_holds_still():
 def test_the_scenario_takes_the_work_table_and_placement_from_the_arm():
     panda = load_scenario(robot="panda")
     w = panda.workspace()
-    assert w == load_robot("panda").arm().workspace and w.work_table_x == 0.55
+    assert w == load_robot("panda").arm().workspace
+    assert w.work_table_x != Scenario().workspace().work_table_x  # the Panda's, not Baxter's
     left = load_scenario(data="arm: left\nplacement: {clearance: 0.05}\n")
     p = left.workspace().placement
     assert p.y == [0.10, 0.75] and p.clearance == 0.05  # the left arm's, one key overridden

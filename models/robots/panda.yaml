@@ -3,8 +3,11 @@
 name: panda
 model: package://example-robot-data/robots/panda_description/urdf/panda.urdf
 base_frame: panda_link0
-# On a stand level with the work table's top, at its near edge.
-base_pose: {xyz: [0.0, 0.0, 0.76], rpy: [0.0, 0.0, 0.0]}
+# On a stand 0.20 m above the work table's top, 0.13 m behind its near edge, so that the hand
+# reaches top-down all over the placement region from 0.09 m below the base (a column's grasp)
+# to 0.45 m above it (a table leg carried over the standing legs). Level with the table top,
+# it reached that carrying height (0.65 m above the base) only within 0.55 m of it.
+base_pose: {xyz: [0.0, 0.0, 0.96], rpy: [0.0, 0.0, 0.0]}
 gravity: false                     # off: stands in for the Panda's gravity compensation
 freeze: {}
 body_links: []
@@ -25,16 +28,21 @@ arms:
     kp: 400.0
     kd: 40.0
     workspace:
-      work_table_x: 0.55
+      work_table_x: 0.53
       work_table_height: 0.76
-      work_table_size: [0.6, 1.2]
+      # x 0.13..0.93 m: the table's top (footprint radius 0.33 m) on its jig at x 0.47 m
+      # needs the table from x 0.14 m.
+      work_table_size: [0.8, 1.2]
       placement:
+        # IK reaches every pose the supervisor moves through (grasp, pre-grasp, lift, carry
+        # height, ready, retreat) from the neutral pose, top-down at the parts' yaws, in 30
+        # seeded placements of each of swivel_chair and table.
         x: [0.30, 0.70]
         y: [-0.55, 0.55]
         reach_center: [0.0, 0.0]
         reach_radius: 0.72
         yaw: [-3.141592653589793, 3.141592653589793]
-        jig_x: [0.49, 0.50]
+        jig_x: [0.47, 0.48]         # the far sockets of the table's top at r 0.70 m
         jig_y: [-0.02, 0.02]
         jig_yaw: [-0.05, 0.05]
         clearance: 0.03
