@@ -382,3 +382,16 @@ def test_estimates_of_another_robot_are_refused():
     assert default_estimates_path("screw", "uniform", "baxter/left").name == (
         "estimates_screw_baxter_left.json"
     )
+
+
+@pytest.mark.parametrize("piece", ["swivel_chair", "table"])
+def test_the_panda_assembles_a_piece_with_its_shipped_estimates(piece):
+    from ccb.diagrams.trials import run_trials
+
+    report = run_trials(piece, 1, 0, robot="panda", progress=False)
+    (trial,) = report["trials"]
+    assert trial["success"], trial["failure"]
+    connects = trial["connects"]
+    assert len(connects) == (2 if piece == "swivel_chair" else 4)
+    assert all(c["attempts"][0]["success"] for c in connects)
+    assert all(0.9 < c["p_hat"] <= 1.0 for c in connects)  # the Panda's tables, not Baxter's
