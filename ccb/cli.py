@@ -105,12 +105,21 @@ def _add_furniture_path(p) -> None:
     )  # fmt: skip
 
 
-def _add_robot(p) -> None:
+def _add_robot(p, note: str = "") -> None:
     p.add_argument(
         "--robot", metavar="NAME|FILE",
-        help="a shipped robot (baxter, panda) or a robot description YAML (default baxter)",
+        help="a shipped robot (baxter, panda) or a robot description YAML (default baxter)"
+        + (f"; {note}" if note else ""),
     )  # fmt: skip
     p.add_argument("--arm", metavar="NAME", help="the arm that works (default: the robot's first)")
+
+
+def _robot_arm(args) -> str:
+    """The arm of --robot and --arm as "<robot>/<arm>", checked (a ModelError if not)."""
+    from ccb.models.robot import DEFAULT_ROBOT, load_robot
+
+    robot = load_robot(args.robot or DEFAULT_ROBOT)
+    return f"{robot.name}/{robot.arm(args.arm).name}"
 
 
 def _add_basis(p) -> None:
@@ -313,6 +322,7 @@ def _add_plan(sub) -> None:
         "--domain-out", type=_path, metavar="FILE",
         help="write the PDDL domain generated from the basis here (before planning)",
     )  # fmt: skip
+    _add_robot(p, "the plan is the same for every robot: checked and recorded")
     p.add_argument("--json", type=_path, help="write the plan here")
     p.set_defaults(run=_run_plan)
 
@@ -323,6 +333,7 @@ def _run_plan(args) -> dict:
 
     spec = load_furniture(args.furniture, args.furniture_path or ())
     basis = _basis(args)
+    robot = _robot_arm(args)
     if args.domain_out is not None:  # before planning: if no plan is found, it shows why
         from ccb.io import atomic_write_text
 
@@ -350,6 +361,7 @@ def _run_plan(args) -> dict:
         "plan": [str(a) for a in found.actions],
         "planning_s": found.planning_s,
         "goal": [list(pair) for pair in goal],
+        "robot": robot,
     }
 
 
@@ -448,6 +460,7 @@ def _run_assemble(args) -> dict:
 def _add_bench(sub) -> None:
     p = sub.add_parser("bench", help="measure walkout, update, planning and assembly speed")
     p.add_argument("--quick", action="store_true", help="a few repeats, within ~3 minutes")
+    _add_robot(p)
     p.add_argument("--json", type=_path, help="write every figure here")
     p.set_defaults(run=_run_bench)
 
@@ -455,7 +468,7 @@ def _add_bench(sub) -> None:
 def _run_bench(args) -> dict:
     from ccb.diagrams.bench import run_bench, summary
 
-    report = run_bench(quick=args.quick)
+    report = run_bench(quick=args.quick, robot=args.robot, arm=args.arm)
     print("\n".join(summary(report)))
     return report
 
@@ -492,6 +505,9 @@ def _check_files(args) -> None:
     inputs = {f"--estimates {p}": p for p in getattr(args, "estimates", [])}
     for flag in ("scenario", "goal_scene", "basis"):
         inputs[f"--{flag.replace('_', '-')}"] = getattr(args, flag, None)
+    robot = getattr(args, "robot", None)  # a description's file, not a shipped robot's name
+    if robot and Path(robot).suffix in (".yaml", ".yml"):
+        inputs["--robot"] = Path(robot)
     if hasattr(args, "furniture_path"):  # no output may overwrite a piece on the path
         from ccb.models.furniture import furniture_files
 

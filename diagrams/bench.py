@@ -1,6 +1,8 @@
 """`ccb bench`: how fast the pieces run (issue 7: measure, do not optimise).
 
-Every figure is ``{"median", "min", "max", "repeats"}`` over ``repeats`` repetitions:
+Every figure is ``{"median", "min", "max", "repeats"}`` over ``repeats`` repetitions, on one
+robot's arm (``robot``: ``{"arm": "<robot>/<arm>", "sha256"}`` of its description; Baxter's
+right by default), with that arm's shipped estimates for selection and assembly:
 
 - ``walkouts_per_s``: walkouts per wall second, insert (2 compositions) and screw
   (6 compositions) mixed, ``n`` walkouts each, through `run_walkouts`, with 1 worker and
@@ -65,6 +67,7 @@ from ccb.basis import default_basis
 from ccb.composer import CompiledUpdate, Composer, Progress
 from ccb.composition import Composition
 from ccb.estimates import load_estimates, walkout_seed
+from ccb.models.robot import DEFAULT_ROBOT, RobotDescription
 from ccb.stats import Outcome
 
 from . import runner
@@ -108,38 +111,40 @@ def stats(samples) -> dict:
     }
 
 
-def _configs(fidelity: str, scale: Scale) -> list[tuple[WalkoutConfig, list[str]]]:
+def _configs(
+    fidelity: str, scale: Scale, on: WalkoutConfig
+) -> list[tuple[WalkoutConfig, list[str]]]:
     basis = default_basis()
     return [
         (
-            WalkoutConfig(furniture=furniture, action=action, fidelity=fidelity),
+            replace(on, furniture=furniture, action=action, fidelity=fidelity),
             [c.label for c in basis.action_space(action)][: scale.compositions],
         )
         for action, furniture in ACTIONS.items()
     ]
 
 
-def _startup_s(fidelity: str, workers: int, scale: Scale, seed: int) -> float:
+def _startup_s(fidelity: str, workers: int, scale: Scale, seed: int, on: WalkoutConfig) -> float:
     """Wall seconds of a cold run of one walkout per composition of both actions: with all
     cores, starting the pool's processes; and building every worker's diagrams."""
     runner._local.__dict__.pop("workers", None)
     runner.shutdown_pools()
     started = time.perf_counter()
-    for config, labels in _configs(fidelity, scale):
+    for config, labels in _configs(fidelity, scale, on):
         run_walkouts(config, labels, 1, seed, workers=workers, progress=False)
     return time.perf_counter() - started
 
 
-def _walkout_rate(fidelity: str, workers: int, scale: Scale, seed: int):
+def _walkout_rate(fidelity: str, workers: int, scale: Scale, seed: int, on: WalkoutConfig):
     """(walkouts per wall second, the results) of one mixed run on the kept, warm workers."""
     started = time.perf_counter()
     results = []
-    for config, labels in _configs(fidelity, scale):
+    for config, labels in _configs(fidelity, scale, on):
         results += run_walkouts(config, labels, scale.n, seed, workers=workers, progress=False)
     return len(results) / (time.perf_counter() - started), results
 
 
-def _montecarlo_rate(scale: Scale, seed: int):
+def _montecarlo_rate(scale: Scale, seed: int, on: WalkoutConfig):
     """(walkouts per wall second, final φ_a of each) by Drake's MonteCarloSimulation."""
     from pydrake.common import RandomGenerator
     from pydrake.systems.analysis import MonteCarloSimulation, Simulator
@@ -149,7 +154,7 @@ def _montecarlo_rate(scale: Scale, seed: int):
 
     started = time.perf_counter()
     items = []
-    for config, labels in _configs("dynamic", scale):
+    for config, labels in _configs("dynamic", scale, on):
         worker = WalkoutWorker(config)
         items += [(worker, label, i) for label in labels for i in range(scale.n)]
     queue, current = iter(items), {}
@@ -201,13 +206,15 @@ def _agreement(results, phis) -> float:
     return sum(same) / len(same)
 
 
-def _update_and_floor(scale: Scale) -> tuple[list[float], list[float], list[float]]:
+def _update_and_floor(
+    scale: Scale, on: WalkoutConfig
+) -> tuple[list[float], list[float], list[float]]:
     """Per-update µs of pos ◁ rot inside the walkout diagram, the same update outside it
     (the kinematic walkouts' loop), and the control plant's pose and Jacobian alone, by
     repetition (interleaved, so all three see the same load), at random configurations."""
     from pydrake.multibody.tree import JacobianWrtVariable
 
-    worker = WalkoutWorker(WalkoutConfig())
+    worker = WalkoutWorker(on)
     kin, X_GF = worker.kinematics, worker.X_GF
     composition = Composition.parse("pos ◁ rot")
     controllers = [worker.controllers[n] for n in composition.priority]
@@ -268,7 +275,7 @@ def _update_and_floor(scale: Scale) -> tuple[list[float], list[float], list[floa
     return [u - m for u, m, _, _ in times], [b for *_, b, _ in times], [f for *_, f in times]
 
 
-def _plant_step_us(scale: Scale) -> dict:
+def _plant_step_us(scale: Scale, on: WalkoutConfig) -> dict:
     """µs per step of the walkout plant alone (a composition's reduced plant in a Simulator,
     its desired state fixed where the arm is: holding still, the target at its goal)."""
     from pydrake.systems.analysis import Simulator
@@ -276,7 +283,7 @@ def _plant_step_us(scale: Scale) -> dict:
 
     from .walkout import _build_plant
 
-    worker = WalkoutWorker(WalkoutConfig())
+    worker = WalkoutWorker(on)
     q, _, X_WT = worker.sample(np.random.default_rng(0))
     builder = DiagramBuilder()
     plant, _, (arm, *_) = _build_plant(builder, worker.config, worker.task, True, X_WT)
@@ -298,15 +305,15 @@ def _plant_step_us(scale: Scale) -> dict:
     return stats(samples)
 
 
-def _fidelity(scale: Scale) -> dict:
+def _fidelity(scale: Scale, on: WalkoutConfig) -> dict:
     """The walkout plant step against a fine one, from the same starts, per action and start
     distribution: per walkout the largest joint error [rad] over the update instants both
     reach, the fraction with the same outcome, and the met fraction of each."""
-    out = {"time_step": WalkoutConfig().time_step, "reference_time_step": REFERENCE_TIME_STEP}
+    out = {"time_step": on.time_step, "reference_time_step": REFERENCE_TIME_STEP}
     for action, furniture in ACTIONS.items():
         out[action] = {}
         for starts in STARTS:
-            config = WalkoutConfig(furniture=furniture, action=action, starts=starts)
+            config = replace(on, furniture=furniture, action=action, starts=starts)
             workers = (WalkoutWorker(replace(config, time_step=REFERENCE_TIME_STEP)),)
             workers += (WalkoutWorker(config),)
             errors, outcomes = [], []
@@ -342,31 +349,41 @@ def _planning(scale: Scale) -> dict:
     return out
 
 
-def _selection_us(scale: Scale) -> dict:
-    table = load_estimates(default_basis(), ["insert"])["insert"]
+def _selection_us(scale: Scale, on: WalkoutConfig) -> dict:
+    table = load_estimates(default_basis(), ["insert"], robot=on.robot_arm)["insert"]
     number = 1000
     times = timeit.repeat(table.best, number=number, repeat=scale.repeats)
     return stats(t / number * 1e6 for t in times)
 
 
-def _assembly(scale: Scale) -> tuple[dict, dict]:
+def _assembly(scale: Scale, on: WalkoutConfig) -> tuple[dict, dict]:
     from .assembly import run_trial
     from .scenario import load_scenario
 
     basis = default_basis()
-    estimates = load_estimates(basis, list(ACTIONS))
+    estimates = load_estimates(basis, list(ACTIONS), robot=on.robot_arm)
     wall, factor = {}, {}
     for furniture in ASSEMBLIES:
         wall[furniture] = factor[furniture] = None
         if furniture in scale.assemblies:
-            row = run_trial(load_scenario(furniture=furniture, seed=0), estimates, basis)
+            scenario = load_scenario(furniture=furniture, seed=0, robot=on.robot, arm=on.arm)
+            row = run_trial(scenario, estimates, basis)
             wall[furniture] = stats([row["execution_s"]])
             factor[furniture] = stats([row["sim_s"] / row["execution_s"]])
     return wall, factor
 
 
-def run_bench(quick: bool = True, scale: Scale | None = None, seed: int = 0) -> dict:
-    """Every figure of the bench (see the module docstring), as a JSON-ready dict."""
+def run_bench(
+    quick: bool = True,
+    scale: Scale | None = None,
+    seed: int = 0,
+    robot: str | RobotDescription | None = None,
+    arm: str | None = None,
+) -> dict:
+    """Every figure of the bench (see the module docstring), as a JSON-ready dict, on
+    `robot` (a name, a YAML path or a description; None is Baxter) and its `arm` (None: its
+    first), with that arm's shipped estimates for selection and assembly."""
+    on = WalkoutConfig(robot=robot or DEFAULT_ROBOT, arm=arm or "").validate()
     scale = scale or (QUICK if quick else FULL)
     cores = os.cpu_count() or 1
     rates = {f: {"workers_1": [], "workers_all": []} for f in ("dynamic", "kinematic")}
@@ -374,18 +391,18 @@ def run_bench(quick: bool = True, scale: Scale | None = None, seed: int = 0) -> 
     montecarlo, agreement = [], []
     for fidelity, by_workers in rates.items():
         for key, workers in (("workers_1", 1), ("workers_all", cores)):
-            startup[fidelity][key] = _startup_s(fidelity, workers, scale, seed + 1)
+            startup[fidelity][key] = _startup_s(fidelity, workers, scale, seed + 1, on)
             for _ in range(scale.repeats):
-                rate, results = _walkout_rate(fidelity, workers, scale, seed)
+                rate, results = _walkout_rate(fidelity, workers, scale, seed, on)
                 by_workers[key].append(rate)
                 if fidelity == "dynamic" and key == "workers_1":
-                    mc_rate, phis = _montecarlo_rate(scale, seed)
+                    mc_rate, phis = _montecarlo_rate(scale, seed, on)
                     montecarlo.append(mc_rate)
                     agreement.append(_agreement(results, phis))
     runner.shutdown_pools()  # the bench's pool processes hold memory the rest does not need
     dynamic = rates["dynamic"]
-    update, bare, floor = _update_and_floor(scale)
-    wall, factor = _assembly(scale)
+    update, bare, floor = _update_and_floor(scale, on)
+    wall, factor = _assembly(scale, on)
     return {
         "machine": {
             "cpu_count": cores,
@@ -393,6 +410,7 @@ def run_bench(quick: bool = True, scale: Scale | None = None, seed: int = 0) -> 
             "drake": metadata.version("drake"),
             "glibc_tunables": os.environ.get("GLIBC_TUNABLES"),  # malloc (ccb.malloc)
         },
+        "robot": {"arm": on.robot_arm, "sha256": on.robot.fingerprint},
         "quick": quick,
         "scale": {k: v for k, v in scale.__dict__.items()},
         "walkouts_per_s": {f: {k: stats(v) for k, v in r.items()} for f, r in rates.items()},
@@ -407,10 +425,10 @@ def run_bench(quick: bool = True, scale: Scale | None = None, seed: int = 0) -> 
         "update_bare_us": stats(bare),
         "floor_us": stats(floor),
         "update_over_floor": stats(u / f for u, f in zip(update, floor, strict=True)),
-        "plant_step_us": _plant_step_us(scale),
-        "walkout_fidelity": _fidelity(scale),
+        "plant_step_us": _plant_step_us(scale, on),
+        "walkout_fidelity": _fidelity(scale, on),
         "planning_s": _planning(scale),
-        "selection_us": _selection_us(scale),
+        "selection_us": _selection_us(scale, on),
         "assembly_wall_s": wall,
         "real_time_factor": factor,
     }
@@ -429,6 +447,7 @@ def summary(report: dict) -> list[str]:
     m, cores = report["montecarlo_per_s"], report["machine"]["cpu_count"]
     st = report["startup_s"]
     lines = [
+        f"robot: {report['robot']['arm']}",
         f"walkouts/s dynamic: {fmt(w['dynamic']['workers_1'])} with 1 worker, "
         f"{fmt(w['dynamic']['workers_all'])} with {cores}",
         f"walkouts/s kinematic: {fmt(w['kinematic']['workers_1'])} with 1 worker, "

@@ -578,5 +578,5 @@ def run_estimate(
         basis, r.action, results, method=method, fidelity=config.fidelity, steps=config.steps,
         seed=seed, starts=starts if starts == "uniform" else f"{starts} ±{ready_noise:g} rad",
         time_step=config.time_step if config.fidelity == "dynamic" else None,
-        robot=f"{config.robot.name}/{config.arm}",
+        robot=config.robot_arm,
     )  # fmt: skip

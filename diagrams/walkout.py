@@ -185,6 +185,11 @@ class WalkoutConfig:
         if isinstance(d, list | tuple | np.ndarray) and np.ndim(d) == 1:
             object.__setattr__(self, "ready_distance", tuple(_plain(v) for v in d))
 
+    @property
+    def robot_arm(self) -> str:
+        """The arm the walkouts run on as "<robot>/<arm>", as estimate tables record it."""
+        return f"{self.robot.name}/{self.arm}"
+
     @classmethod
     def from_scenario(cls, scenario, furniture: FurnitureSpec, action: str, **fields):
         """The config of walkouts that run as `scenario` executes: its composer settings,

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import xml.etree.ElementTree as ET
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -60,32 +61,23 @@ def joint_pose(joint, value: float):
 
 
 def _actuators(plant, model) -> dict:
-    """Joint name -> its actuator, of `model` (before Finalize too, where Drake's
-    GetJointActuatorIndices(model) is empty)."""
-    from pydrake.multibody.tree import JointActuatorIndex
-
+    """Joint name -> its actuator, of `model`. Before Finalize too, where Drake's
+    GetJointActuatorIndices(model) is empty; the plant-wide list skips removed actuators,
+    whose indices stay holes."""
     found = {}
-    for i in range(plant.num_actuators()):
-        index = JointActuatorIndex(i)
-        if plant.has_joint_actuator(index):
-            actuator = plant.get_joint_actuator(index)
-            if actuator.model_instance() == model:
-                found[actuator.joint().name()] = actuator
+    for index in plant.GetJointActuatorIndices():
+        actuator = plant.get_joint_actuator(index)
+        if actuator.model_instance() == model:
+            found[actuator.joint().name()] = actuator
     return found
 
 
-def freeze_joints(plant, model, values: dict[str, float], mimics=()) -> None:
-    """Weld each joint named in `values` at its value (before Finalize), as a WeldJoint of
-    the same name between the joint's frames; its actuator goes with it, and the mimic
-    couplers of the URDF (`mimics`) are re-declared between joints that still move."""
+def freeze_joints(plant, model, values: dict[str, float]) -> None:
+    """Weld each joint named in `values` at its value (before Finalize, with no constraint
+    declared: `_couplers_redeclared`), as a WeldJoint of the same name between the joint's
+    frames; its actuator goes with it."""
     from pydrake.multibody.tree import WeldJoint
 
-    if not values:
-        return
-    if plant.num_constraints() > len(mimics):
-        raise ModelError("add the robot before any constraint: Drake freezes joints only then")
-    for constraint in plant.GetConstraintIds():  # RemoveJoint needs none declared: the
-        plant.RemoveConstraint(constraint)  # mimic couplers are declared again below
     actuators = _actuators(plant, model)
     for name, value in values.items():
         if not plant.HasJointNamed(name, model):
@@ -99,6 +91,21 @@ def freeze_joints(plant, model, values: dict[str, float], mimics=()) -> None:
             plant.RemoveJointActuator(actuators[name])
         plant.RemoveJoint(joint)
         plant.AddJoint(WeldJoint(name, parent, child, X_FM))
+
+
+@contextmanager
+def _couplers_redeclared(plant, model, mimics, needed: bool):
+    """Around removing joints of `model` (when `needed`): Drake removes a joint only while
+    no constraint is declared, so the URDF's mimic couplers (`mimics`, which the parser
+    declared) are removed before and declared again after, between joints that still move."""
+    if not needed:
+        yield
+        return
+    if plant.num_constraints() > len(mimics):
+        raise ModelError("add the robot before any constraint: Drake freezes joints only then")
+    for constraint in plant.GetConstraintIds():
+        plant.RemoveConstraint(constraint)
+    yield
     for follower, leader, gear, offset in mimics:
         a, b = (plant.GetJointByName(n, model) for n in (follower, leader))
         if a.num_positions() and b.num_positions():
@@ -120,28 +127,19 @@ def _check_names(plant, model, robot: RobotDescription) -> None:
             raise ModelError(f"{what} joint {name!r}")
 
 
-def _unweld_from_world(plant, model, mimics) -> None:
-    """Remove the model's own welds to the world (a URDF's ``world`` link, as ROS models
-    have): the description's base_pose places the robot. Drake removes a joint only with no
-    constraint declared, so the URDF's mimic couplers are declared again after."""
+def _world_welds(plant, model) -> list:
+    """The model's own welds to the world (a URDF's ``world`` link, as ROS models have),
+    which the description's base_pose replaces."""
     world = plant.world_body().index()
     welds = [
         plant.get_joint(j)
         for j in plant.GetJointIndices(model)
         if plant.get_joint(j).parent_body().index() == world
     ]
-    if not welds:
-        return
     for joint in welds:
         if joint.type_name() != "weld":
             raise ModelError(f"the robot model's joint {joint.name()!r} to the world is no weld")
-    for constraint in plant.GetConstraintIds():
-        plant.RemoveConstraint(constraint)
-    for joint in welds:
-        plant.RemoveJoint(joint)
-    for follower, leader, gear, offset in mimics:
-        a, b = (plant.GetJointByName(n, model) for n in (follower, leader))
-        plant.AddCouplerConstraint(a, b, gear, offset)
+    return welds
 
 
 def add_robot(plant, parser, robot: RobotDescription, frozen: dict[str, float] | None = None):
@@ -159,14 +157,17 @@ def add_robot(plant, parser, robot: RobotDescription, frozen: dict[str, float] |
     path, effort, mimics = _model_file(robot)
     (model,) = parser.AddModels(path) if "://" not in path else parser.AddModels(url=path)
     _check_names(plant, model, robot)
-    _unweld_from_world(plant, model, mimics)
-    plant.WeldFrames(
-        plant.world_frame(),
-        plant.GetFrameByName(robot.base_frame, model),
-        robot.base_pose.transform(),
-    )
+    welds, values = _world_welds(plant, model), {**robot.freeze, **(frozen or {})}
+    with _couplers_redeclared(plant, model, mimics, bool(welds or values)):
+        for joint in welds:
+            plant.RemoveJoint(joint)
+        plant.WeldFrames(
+            plant.world_frame(),
+            plant.GetFrameByName(robot.base_frame, model),
+            robot.base_pose.transform(),
+        )
+        freeze_joints(plant, model, values)
     plant.set_gravity_enabled(model, robot.gravity)
-    freeze_joints(plant, model, {**robot.freeze, **(frozen or {})}, mimics)
     actuated = _actuators(plant, model)
     # The model's own actuators (a URDF's transmissions) drive fingers or arm joints.
     for arm in robot.arms:
@@ -293,12 +294,7 @@ def add_arm_chain(plant, robot: RobotDescription, arm: ArmDescription):
     from pydrake.geometry import SceneGraph
     from pydrake.multibody.parsing import Parser
     from pydrake.multibody.plant import MultibodyPlant
-    from pydrake.multibody.tree import (
-        FixedOffsetFrame,
-        PdControllerGains,
-        RevoluteJoint,
-        WeldJoint,
-    )
+    from pydrake.multibody.tree import FixedOffsetFrame, RevoluteJoint, WeldJoint
 
     src = MultibodyPlant(time_step=0.0)
     scene_graph = SceneGraph()
@@ -363,11 +359,12 @@ def add_arm_chain(plant, robot: RobotDescription, arm: ArmDescription):
     gripper = src.GetFrameByName(arm.gripper, source)
     if not plant.HasFrameNamed(arm.gripper, model):
         frame_on(gripper)
-    effort = _model_file(robot)[1]
+    actuators = _actuators(src, source)  # the robot's: their effort limits and gains
     for name in arm.joints:
+        robot_actuator = actuators[name]
         actuator = plant.AddJointActuator(
-            name, plant.GetJointByName(name, model), effort.get(name, math.inf)
+            name, plant.GetJointByName(name, model), robot_actuator.effort_limit()
         )
-        actuator.set_controller_gains(PdControllerGains(p=arm.kp, d=arm.kd))
+        actuator.set_controller_gains(robot_actuator.get_controller_gains())
     plant.set_gravity_enabled(model, robot.gravity)
     return model

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from ccb.diagrams.bench import Scale, run_bench, summary
+from ccb.models.robot import load_robot
 
 TINY = Scale(n=1, repeats=1, configurations=5, plant_steps=5, assemblies=(), compositions=1)
 STATS = {"median", "min", "max", "repeats"}
@@ -16,9 +19,15 @@ def _check(figure) -> None:
     assert all(figure[k] >= 0 for k in ("median", "min", "max"))
 
 
-def test_bench_schema():
-    report = run_bench(quick=True, scale=TINY)
+@pytest.mark.parametrize(("robot", "arm"), [(None, None), ("panda", None)])
+def test_bench_schema(robot, arm):
+    report = run_bench(quick=True, scale=TINY, robot=robot, arm=arm)
     json.dumps(report)  # JSON-ready
+    described = load_robot(robot or "baxter")
+    assert report["robot"] == {
+        "arm": f"{described.name}/{described.arm_names[0]}",
+        "sha256": described.fingerprint,
+    }
     assert report["quick"] is True
     assert report["machine"]["cpu_count"] >= 1
     assert report["machine"]["python"] and report["machine"]["drake"]

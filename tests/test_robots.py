@@ -5,6 +5,7 @@ composition; and the refusals: a malformed description, an unknown robot or arm,
 estimates made on another robot."""
 
 import dataclasses
+import json
 import math
 import re
 import textwrap
@@ -361,6 +362,47 @@ def test_an_unknown_robot_or_arm_is_one_sentence():
 def test_the_cli_refuses_an_unknown_robot_or_arm_in_one_line(args, words):
     line = refused(ccb("station", *args, "--duration", "0.01", timeout=120), *words)
     assert line.startswith("ccb: error: ")
+
+
+VERBS = {
+    "station": ("--duration", "0.01"),
+    "compose": ("--composition", "pos ◁ rot"),
+    "estimate": ("insert", "--walkouts", "1"),
+    "plan": ("table",),
+    "assemble": ("table",),
+    "bench": ("--quick",),
+}
+
+
+@pytest.mark.parametrize("verb", VERBS)
+def test_every_verb_takes_a_robot_and_refuses_an_arm_it_lacks(verb, tmp_path):
+    out = tmp_path / "out.json"
+    args = (verb, *VERBS[verb], "--robot", "panda", "--arm", "left", "--json", str(out))
+    refused(ccb(*args, timeout=120), "robot 'panda' has no arm 'left'; it has: panda")
+    assert not out.exists()
+
+
+def test_plan_records_the_robot_its_plan_was_checked_for(tmp_path):
+    reports = {}
+    for robot, arm in (("panda", "panda"), ("baxter", "left")):
+        out = tmp_path / f"{robot}.json"
+        run = ccb("plan", "swivel_chair", "--robot", robot, "--arm", arm, "--json", str(out))
+        assert run.returncode == 0, run.stderr
+        reports[robot] = json.loads(out.read_text())
+        assert reports[robot].pop("robot") == f"{robot}/{arm}"
+        del reports[robot]["planning_s"], reports[robot]["wall_s"]
+    assert reports["panda"] == reports["baxter"]  # the plan does not depend on the robot
+    assert len(reports["panda"]["plan"]) > 0
+
+
+def test_a_robot_file_is_not_overwritten_by_an_output(ur5_yaml):
+    before = ur5_yaml.read_text()
+    refused(
+        ccb("plan", "table", "--robot", str(ur5_yaml), "--json", str(ur5_yaml), timeout=120),
+        "--json",
+        "--robot",
+    )
+    assert ur5_yaml.read_text() == before
 
 
 # ---- estimates belong to a robot's arm -----------------------------------------------------
