@@ -67,7 +67,7 @@ from ccb.basis import default_basis
 from ccb.composer import CompiledUpdate, Composer, Progress
 from ccb.composition import Composition
 from ccb.estimates import load_estimates, walkout_seed
-from ccb.models.robot import DEFAULT_ROBOT, RobotDescription
+from ccb.models.robot import DEFAULT_ROBOT
 from ccb.stats import Outcome
 
 from . import runner
@@ -356,7 +356,7 @@ def _selection_us(scale: Scale, on: WalkoutConfig) -> dict:
     return stats(t / number * 1e6 for t in times)
 
 
-def _assembly(scale: Scale, on: WalkoutConfig) -> tuple[dict, dict]:
+def _assembly(scale: Scale, on: WalkoutConfig, robot, arm) -> tuple[dict, dict]:
     from .assembly import run_trial
     from .scenario import load_scenario
 
@@ -366,7 +366,7 @@ def _assembly(scale: Scale, on: WalkoutConfig) -> tuple[dict, dict]:
     for furniture in ASSEMBLIES:
         wall[furniture] = factor[furniture] = None
         if furniture in scale.assemblies:
-            scenario = load_scenario(furniture=furniture, seed=0, robot=on.robot, arm=on.arm)
+            scenario = load_scenario(furniture=furniture, seed=0, robot=robot, arm=arm)
             row = run_trial(scenario, estimates, basis)
             wall[furniture] = stats([row["execution_s"]])
             factor[furniture] = stats([row["sim_s"] / row["execution_s"]])
@@ -377,12 +377,12 @@ def run_bench(
     quick: bool = True,
     scale: Scale | None = None,
     seed: int = 0,
-    robot: str | RobotDescription | None = None,
+    robot: str | None = None,
     arm: str | None = None,
 ) -> dict:
     """Every figure of the bench (see the module docstring), as a JSON-ready dict, on
-    `robot` (a name, a YAML path or a description; None is Baxter) and its `arm` (None: its
-    first), with that arm's shipped estimates for selection and assembly."""
+    `robot` (a shipped robot's name or a description's YAML path; None is Baxter) and its
+    `arm` (None: its first), with that arm's shipped estimates for selection and assembly."""
     on = WalkoutConfig(robot=robot or DEFAULT_ROBOT, arm=arm or "").validate()
     scale = scale or (QUICK if quick else FULL)
     cores = os.cpu_count() or 1
@@ -402,7 +402,7 @@ def run_bench(
     runner.shutdown_pools()  # the bench's pool processes hold memory the rest does not need
     dynamic = rates["dynamic"]
     update, bare, floor = _update_and_floor(scale, on)
-    wall, factor = _assembly(scale, on)
+    wall, factor = _assembly(scale, on, robot, arm)
     return {
         "machine": {
             "cpu_count": cores,

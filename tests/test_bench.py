@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import pytest
 
@@ -22,12 +23,26 @@ def _check(figure) -> None:
 @pytest.mark.parametrize(("robot", "arm"), [(None, None), ("panda", None)])
 def test_bench_schema(robot, arm):
     report = run_bench(quick=True, scale=TINY, robot=robot, arm=arm)
-    json.dumps(report)  # JSON-ready
+    _check_schema(report)
     described = load_robot(robot or "baxter")
     assert report["robot"] == {
         "arm": f"{described.name}/{described.arm_names[0]}",
         "sha256": described.fingerprint,
     }
+    for key in ("assembly_wall_s", "real_time_factor"):
+        assert report[key] == {"swivel_chair": None, "table": None}  # not run at this scale
+
+
+def test_the_bench_assembles_on_the_robot_it_names():
+    report = run_bench(quick=True, scale=replace(TINY, assemblies=("swivel_chair",)), robot="panda")
+    assert report["robot"]["arm"] == "panda/panda"
+    _check(report["assembly_wall_s"]["swivel_chair"])
+    assert report["real_time_factor"]["swivel_chair"]["median"] > 0
+    assert report["assembly_wall_s"]["table"] is None
+
+
+def _check_schema(report) -> None:
+    json.dumps(report)  # JSON-ready
     assert report["quick"] is True
     assert report["machine"]["cpu_count"] >= 1
     assert report["machine"]["python"] and report["machine"]["drake"]
@@ -48,8 +63,6 @@ def test_bench_schema(robot, arm):
     assert set(report["planning_s"]) == {"swivel_chair", "table", "table_8", "table_16", "table_32"}
     for figure in report["planning_s"].values():
         _check(figure)
-    for key in ("assembly_wall_s", "real_time_factor"):
-        assert report[key] == {"swivel_chair": None, "table": None}  # not run at this scale
     fidelity = report["walkout_fidelity"]
     assert fidelity["reference_time_step"] < fidelity["time_step"]
     for action in ("insert", "screw"):
