@@ -46,7 +46,8 @@ README = Path(__file__).resolve().parent.parent / "README.md"
 
 def _readme_robot() -> str:
     """The README's robot description: its YAML block that starts with `name: ur5`."""
-    blocks = re.findall(r"\n( *)```yaml\n(.*?)\n\1```", README.read_text(encoding="utf-8"), re.S)
+    text = README.read_text(encoding="utf-8")
+    blocks = re.findall(r"\n( *)```yaml[^\n]*\n(.*?)\n\1```", text, re.S)
     (block,) = [text for _, text in blocks if text.lstrip().startswith("name: ur5")]
     return textwrap.dedent(block) + "\n"
 
