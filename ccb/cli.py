@@ -143,6 +143,49 @@ def _furniture_path(args) -> list[str] | None:
     return None if args.furniture_path is None else [str(d) for d in args.furniture_path]
 
 
+def _add_live(p) -> None:
+    p.add_argument(
+        "--meshcat", action="store_true",
+        help="show the run live in Meshcat (its URL is printed); afterwards keep the server "
+        "open until Enter or Ctrl-C",
+    )  # fmt: skip
+    p.add_argument(
+        "--rate", type=_number(0.0, 1000.0), metavar="R",
+        help="with --meshcat: simulated seconds per wall second (default 1.0, real time; "
+        "0: as fast as possible)",
+    )  # fmt: skip
+
+
+def _live(args):
+    """The live Meshcat of --meshcat, its URL printed on a line of its own, and the
+    Simulator's target realtime rate of --rate; (None, None) without --meshcat."""
+    if not args.meshcat:
+        if args.rate is not None:
+            raise CcbError("--rate paces the live view: give it with --meshcat")
+        return None, None
+    from ccb.diagrams.recording import start_meshcat
+
+    meshcat = start_meshcat()
+    print(f"Meshcat: {meshcat.web_url()}", flush=True)  # before any progress bar starts
+    args.live_meshcat = meshcat  # main() keeps it serving once the report is written
+    return meshcat, 1.0 if args.rate is None else args.rate
+
+
+def _keep_serving(meshcat) -> None:
+    """Keep the live Meshcat open until a line or the end of stdin (at once when stdin is
+    not a terminal and nothing writes to it); Ctrl-C stops as any run does."""
+    if meshcat is None:
+        return
+    print(
+        f"Meshcat stays open at {meshcat.web_url()}: press Enter or Ctrl-C to close it", flush=True
+    )
+    try:
+        if sys.stdin is not None:
+            sys.stdin.readline()
+    except (OSError, ValueError):  # a closed or unreadable stdin: nothing will ever come
+        pass
+
+
 def _add_station(sub) -> None:
     p = sub.add_parser("station", help="build a station, hold still for 2 s, record it")
     # No defaults here: a flag overrides the --scenario file, whose defaults are the Scenario's.
@@ -153,6 +196,7 @@ def _add_station(sub) -> None:
     p.add_argument("--scenario", type=_path, help="scenario YAML (flags override it)")
     p.add_argument("--duration", type=_number(1e-3, 3600.0), default=2.0, help="[s] simulated")
     p.add_argument("--record", type=_path, help="write a Meshcat HTML recording here")
+    _add_live(p)
     p.add_argument("--json", type=_path, help="write the station's bodies, frames and poses here")
     p.set_defaults(run=_run_station)
 
@@ -165,7 +209,10 @@ def _run_station(args) -> dict:
         args.scenario, furniture=args.furniture, furniture_path=_furniture_path(args),
         seed=args.seed, robot=args.robot, arm=args.arm,
     )  # fmt: skip
-    report = run_station(scenario, duration=args.duration, record=args.record)
+    meshcat, rate = _live(args)
+    report = run_station(
+        scenario, duration=args.duration, record=args.record, meshcat=meshcat, realtime_rate=rate
+    )
     print(
         f"station {scenario.furniture} (seed {scenario.seed}, {report['robot']}): "
         f"{len(report['parts'])} parts, "
@@ -194,6 +241,7 @@ def _add_compose(sub) -> None:
     )
     p.add_argument("--scenario", type=_path, help="scenario YAML (flags override it)")
     p.add_argument("--record", type=_path, help="write a Meshcat HTML recording here")
+    _add_live(p)
     p.add_argument("--json", type=_path, help="write the run's potentials and outcome here")
     p.set_defaults(run=_run_compose)
 
@@ -208,6 +256,7 @@ def _run_compose(args) -> dict:
         seed=args.seed, robot=args.robot, arm=args.arm,
     )  # fmt: skip
     composition = Composition.parse(args.composition)
+    meshcat, rate = _live(args)
     r = run_compose(
         scenario,
         args.action,
@@ -216,6 +265,8 @@ def _run_compose(args) -> dict:
         steps=args.steps,
         part=args.part,
         record=args.record,
+        meshcat=meshcat,
+        realtime_rate=rate,
     )
     outcome = "met" if r["met"] else "bad progress" if r["bad_progress"] else "partial"
     potentials = ", ".join(f"{n} {v:.3g}" for n, v in r["potentials"].items())
@@ -389,6 +440,7 @@ def _add_assemble(sub) -> None:
         help="turn every arm joint by U[-RAD, RAD] as each connect starts (calibration runs)",
     )  # fmt: skip
     p.add_argument("--record", type=_path, help="record the first trial to this Meshcat HTML")
+    _add_live(p)
     p.add_argument("--json", type=_path, help="write the trials and summary here")
     p.add_argument("--resume", action="store_true", help="keep the trials the results hold")
     p.add_argument("--quiet", action="store_true", default=argparse.SUPPRESS, help="no bar")
@@ -401,6 +453,7 @@ def _run_assemble(args) -> dict:
     from ccb.diagrams.trials import run_trials
 
     results = _trials_path(args)
+    meshcat, rate = _live(args)
 
     def line(t: dict) -> None:
         connects = "; ".join(
@@ -420,7 +473,7 @@ def _run_assemble(args) -> dict:
         method=args.method, retry=args.retry, record=args.record, results=results,
         resume=args.resume, progress=not args.quiet, on_trial=line, bump=args.bump,
         furniture_path=args.furniture_path or (), basis=_basis(args), scenario=args.scenario,
-        robot=args.robot, arm=args.arm,
+        robot=args.robot, arm=args.arm, meshcat=meshcat, realtime_rate=rate,
     )  # fmt: skip
     from ccb.stats import wilson_interval
 
@@ -549,6 +602,7 @@ def main(argv: list[str] | None = None) -> int:
                 atomic_write_json(args.json, report)
             except OSError as e:
                 raise CcbError(f"cannot write {args.json}: {e.strerror or e}") from None
+        _keep_serving(getattr(args, "live_meshcat", None))
         return 0
     except CcbError as e:
         _say(f"ccb: error: {e}")

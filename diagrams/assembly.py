@@ -269,16 +269,21 @@ def run_trial(
     max_sim_s: float = 400.0,
     faults=(),
     method: str = "estimates",
+    meshcat=None,
+    realtime_rate=None,
 ) -> dict:
     """Plan, select and execute one assembly; returns the trial's row for Tables III-IV.
 
     `method` "estimates" selects by a lookup in `estimates` ({action: EstimateTable});
     "online" by walkouts from the current state at each connect (`OnlineSelector`;
     `estimates` is unused). `faults` are injected as the supervisor's events reach them
-    (see `Fault`)."""
-    from ccb.diagrams.recording import find_visualizer, start_meshcat, write_recording
+    (see `Fault`). `meshcat`: a pydrake Meshcat (e.g. `StartMeshcat()`) to show the trial
+    in live, or None; `realtime_rate`: the Simulator's target realtime rate (None: 1.0 with
+    a Meshcat, else as fast as possible)."""
+    from ccb.diagrams.recording import check_live, start_viewing, viewer, write_recording
     from ccb.models.furniture import load_furniture
 
+    realtime_rate = check_live(meshcat, realtime_rate)
     basis = basis or default_basis()
     spec = load_furniture(scenario.furniture, scenario.furniture_path)
     plan = pddl_plan(spec, basis=basis)
@@ -293,13 +298,13 @@ def run_trial(
         ranked, lookup_s = rank_compositions(basis, plan, estimates)
     else:
         raise ExecutionError(f"unknown selection method {method!r}; use estimates or online")
-    meshcat = start_meshcat() if record else None
-    diagram = build_assembly_diagram(scenario, plan, ranked, basis, meshcat, selector)
+    drawn_in = viewer(meshcat, record)
+    diagram = build_assembly_diagram(scenario, plan, ranked, basis, drawn_in, selector)
     context = diagram.CreateDefaultContext()
     simulator = Simulator(diagram, context)
-    visualizer = find_visualizer(diagram)
-    if visualizer is not None:
-        visualizer.StartRecording(False)
+    visualizer = start_viewing(
+        simulator, diagram, live=meshcat is not None, record=record, realtime_rate=realtime_rate
+    )
     simulator.Initialize()
     supervisor, welds = diagram.supervisor, diagram.station.welds
     period = supervisor.period
@@ -351,7 +356,7 @@ def run_trial(
     }
     if record:
         result["recording"] = str(record)
-        result["recording_bytes"] = write_recording(meshcat, visualizer, record)
+        result["recording_bytes"] = write_recording(drawn_in, visualizer, record)
     return result
 
 

@@ -261,15 +261,20 @@ def run_compose(
     steps: int = 300,
     part: str | None = None,
     record=None,
+    meshcat=None,
+    realtime_rate=None,
 ) -> dict:
     """One composition from a seeded random start, the part in hand, onto its target site.
 
     `composition`: a Composition or its label ("pos ◁ rot"); `steps`: the updates at most,
     a positive integer; `part`: the held part's name (None: the action's default);
-    `record`: a path for a Meshcat recording, or None. Bad arguments are typed errors.
+    `record`: a path for a Meshcat recording, or None; `meshcat`: a pydrake Meshcat
+    (e.g. `StartMeshcat()`) to show the run in live, or None; `realtime_rate`: the
+    Simulator's target realtime rate (None: 1.0 with a Meshcat, else as fast as possible).
+    Bad arguments are typed errors.
     """
     from ccb.basis import CausalControlBasis, default_basis
-    from ccb.diagrams.recording import find_visualizer, start_meshcat, write_recording
+    from ccb.diagrams.recording import check_live, start_viewing, viewer, write_recording
 
     scenario = check_scenario(scenario, "run_compose") or Scenario()
     if basis is not None and not isinstance(basis, CausalControlBasis):
@@ -284,13 +289,14 @@ def run_compose(
         raise ControllerError(f"the part must be a part's name, not {part!r}")
     if record is not None and not isinstance(record, str | os.PathLike):
         raise ControllerError(f"a recording is written to a path, not {record!r}")
+    realtime_rate = check_live(meshcat, realtime_rate)
     check_outputs({"the recording": record}, ControllerError)
     from ccb.models.furniture import load_furniture
 
     task = connect_task(load_furniture(scenario.furniture, scenario.furniture_path), action, part)
     controllers = controllers_from_basis(basis, composition.priority)
-    meshcat = start_meshcat() if record else None
-    diagram = build_compose_diagram(scenario, composition, controllers, meshcat=meshcat)
+    drawn_in = viewer(meshcat, record)
+    diagram = build_compose_diagram(scenario, composition, controllers, meshcat=drawn_in)
     context = diagram.CreateDefaultContext()
     rng = np.random.default_rng(scenario.seed)
     q0 = sample_start(diagram, context, rng, task.part)
@@ -305,9 +311,9 @@ def run_compose(
     controllers = {name: system.controller for name, system in diagram.controllers.items()}
     set_goals(diagram, context, goals_for(controllers, request), X_GF)
     simulator = Simulator(diagram, context)
-    visualizer = find_visualizer(diagram)
-    if visualizer is not None:
-        visualizer.StartRecording(False)
+    visualizer = start_viewing(
+        simulator, diagram, live=meshcat is not None, record=record, realtime_rate=realtime_rate
+    )
     simulator.Initialize()
     result = run_until_done(diagram, simulator, steps)
     q = arm_positions(station, station.GetMyContextFromRoot(context), diagram.kinematics.name)
@@ -324,5 +330,5 @@ def run_compose(
     )
     if record:
         result["recording"] = str(record)
-        result["recording_bytes"] = write_recording(meshcat, visualizer, record)
+        result["recording_bytes"] = write_recording(drawn_in, visualizer, record)
     return result

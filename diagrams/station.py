@@ -23,7 +23,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.geometry import (
-    Meshcat,
     MeshcatVisualizer,
     MeshcatVisualizerParams,
     Role,
@@ -35,6 +34,7 @@ from pydrake.systems.framework import Context_, Diagram, DiagramBuilder
 from pydrake.systems.primitives import MatrixGain, Multiplexer
 
 from ccb.checks import is_finite
+from ccb.diagrams.recording import check_meshcat
 from ccb.diagrams.scenario import Scenario
 from ccb.errors import ControllerError, ModelError, ScenarioError
 from ccb.io import check_outputs
@@ -251,8 +251,7 @@ class StationDiagram(Diagram):
 
 def build_station(scenario: Scenario | None = None, meshcat=None) -> Station:
     """Build the station of `scenario` (validated), with Meshcat visualisation when given."""
-    if meshcat is not None and not isinstance(meshcat, Meshcat):
-        raise ScenarioError(f"meshcat must be a pydrake Meshcat or None, not {meshcat!r}")
+    check_meshcat(meshcat)
     scenario = (check_scenario(scenario, "build_station") or Scenario()).validate()
     spec = load_furniture(scenario.furniture, scenario.furniture_path)
     robot, workspace = scenario.robot_description(), scenario.workspace()
@@ -668,30 +667,37 @@ def station_report(station: Station, context) -> dict:
     }
 
 
-def run_station(scenario: Scenario, duration: float = 2.0, record=None) -> dict:
-    """Build the station, hold every arm still for `duration` [s], optionally record it."""
+def run_station(
+    scenario: Scenario, duration: float = 2.0, record=None, meshcat=None, realtime_rate=None
+) -> dict:
+    """Build the station, hold every arm still for `duration` [s], optionally record it.
+
+    `meshcat`: a pydrake Meshcat (e.g. `StartMeshcat()`) to show the run in live, or None;
+    `realtime_rate`: the Simulator's target realtime rate (None: 1.0 with a Meshcat, else
+    as fast as possible; see `ccb.diagrams.recording.check_live`)."""
     import time
 
     from pydrake.systems.analysis import Simulator
 
-    from ccb.diagrams.recording import find_visualizer, start_meshcat, write_recording
+    from ccb.diagrams.recording import check_live, start_viewing, viewer, write_recording
 
     scenario = check_scenario(scenario, "run_station") or Scenario()
     if not (is_finite(duration) and duration > 0):
         raise ScenarioError(f"the duration must be positive, not {duration!r}")
     if record is not None and not isinstance(record, str | os.PathLike):
         raise ScenarioError(f"a recording is written to a path, not {record!r}")
+    realtime_rate = check_live(meshcat, realtime_rate)
     check_outputs({"the recording": record}, ScenarioError)
-    meshcat = start_meshcat() if record else None
+    drawn_in = viewer(meshcat, record)
     started = time.perf_counter()
-    station = build_station(scenario, meshcat)
+    station = build_station(scenario, drawn_in)
     build_s = time.perf_counter() - started
     context = station.CreateDefaultContext()
     hold_inputs(station, context)
     simulator = Simulator(station, context)
-    visualizer = find_visualizer(station)
-    if visualizer is not None:
-        visualizer.StartRecording(False)
+    visualizer = start_viewing(
+        simulator, station, live=meshcat is not None, record=record, realtime_rate=realtime_rate
+    )
     simulator.Initialize()
     started = time.perf_counter()
     simulator.AdvanceTo(duration)
@@ -711,5 +717,5 @@ def run_station(scenario: Scenario, duration: float = 2.0, record=None) -> dict:
     )
     if record:
         report["recording"] = str(record)
-        report["recording_bytes"] = write_recording(meshcat, visualizer, record)
+        report["recording_bytes"] = write_recording(drawn_in, visualizer, record)
     return report

@@ -56,6 +56,8 @@ def run_trials(
     scenario: str | os.PathLike | None = None,
     robot: str | None = None,
     arm: str | None = None,
+    meshcat=None,
+    realtime_rate: float | None = None,
 ) -> dict:
     """Run `trials` assemblies of `furniture`, trial k with scenario seed `seed + k`.
 
@@ -75,15 +77,18 @@ def run_trials(
     failed connect, the "same" composition again or the "next" best. `record`: only the
     first trial (seed `seed`) records to Meshcat. `results`: the JSONL file (see the module
     docstring); `resume` needs it. `on_trial(row)` is called as each trial ends (also for
-    the trials a resume finds), in seed order of completion.
+    the trials a resume finds), in seed order of completion. `meshcat` and `realtime_rate`:
+    every trial is shown live in that Meshcat, paced so (see `run_trial`).
     """
     from ccb.diagrams.assembly import run_trial, summarize
+    from ccb.diagrams.recording import check_live
     from ccb.models.furniture import furniture_dirs, load_furniture
 
     _check_int("trials", trials, 1)
     if trials > MAX_TRIALS:
         raise ScenarioError(f"trials must be at most {MAX_TRIALS}, not {trials}")
     _check_int("seed", seed, 0)
+    check_live(meshcat, realtime_rate)
     if method not in METHODS:
         raise ExecutionError(f"unknown method {method!r}; choose one of: {', '.join(METHODS)}")
     if retry is not None and retry not in RETRIES:
@@ -146,6 +151,7 @@ def run_trials(
                     replace(base, seed=s).validate(), estimates, basis,
                     record=record if s == seed else None, max_sim_s=max_sim_s,
                     faults=_bumps(basis, plan, bump, s), method=method,
+                    meshcat=meshcat, realtime_rate=realtime_rate,
                 )  # fmt: skip
             except RuntimeError as e:  # Drake's (a solver failure); the trials so far are kept
                 first = (str(e).strip().splitlines() or [type(e).__name__])[0].split(". ")[0]
