@@ -30,7 +30,7 @@ RUN_TIMEOUT = 600  # [s] per block; the slowest runs one assembly trial and a fe
 
 # `ccb` as the README's commands meet it: the real one, with sizes capped; under Results,
 # parsed and checked only (CCB_README_DRY).
-WRAPPER = '''\
+WRAPPER = """\
 import os, sys
 from pathlib import Path
 
@@ -53,7 +53,7 @@ try:
             raise CcbError(f"{{path}} is not a file")
 except CcbError as e:
     sys.exit(f"ccb: error: {{e}}")
-'''
+"""
 
 
 def sections() -> list[tuple[str, str, str, str]]:
@@ -85,7 +85,7 @@ def workdir(tmp_path_factory):
     where = tmp_path_factory.mktemp("readme")
     for name in ("examples", "results"):
         shutil.copytree(ROOT / name, where / name)
-    for _, lang, info, body in BLOCKS:
+    for *_, info, body in BLOCKS:
         match = re.fullmatch(r"file=(\S+)", info)
         if match:
             (where / match.group(1)).write_text(body, encoding="utf-8")
