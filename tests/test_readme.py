@@ -103,10 +103,11 @@ def run_in(workdir: Path, argv: list[str], dry: bool) -> subprocess.CompletedPro
     env.pop("CCB_README_DRY", None)
     if dry:
         env["CCB_README_DRY"] = "1"
-    # Its own process group: a block's background jobs (the Dask scheduler) end with it.
+    # Its own process group: a block's background jobs (the Dask scheduler) end with it. No
+    # stdin: a live Meshcat view (`--meshcat`) closes at its end instead of waiting for Enter.
     process = subprocess.Popen(
-        argv, cwd=workdir, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        start_new_session=True,
+        argv, cwd=workdir, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True, start_new_session=True,
     )  # fmt: skip
     try:
         out, err = process.communicate(timeout=RUN_TIMEOUT)
