@@ -23,6 +23,10 @@ import math
 import numpy as np
 from numba import njit
 
+from ccb.warmup import announce_compiles
+
+announce_compiles()  # a cold cache compiles for a minute: say so (ccb.warmup)
+
 
 @njit(cache=True)
 def _rotate(R, p, k, theta, out_R, out_p):

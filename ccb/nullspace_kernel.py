@@ -23,6 +23,10 @@ import math
 import numpy as np
 from numba import njit
 
+from ccb.warmup import announce_compiles
+
+announce_compiles()  # a cold cache compiles for a minute: say so (ccb.warmup)
+
 RANK_RCOND = 1e-10
 """Singular values below RANK_RCOND * ‖J‖_F count as zero in ranks and projectors."""
 COMMAND_RCOND = 1e-6

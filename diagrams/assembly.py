@@ -269,13 +269,15 @@ def run_trial(
     max_sim_s: float = 400.0,
     faults=(),
     method: str = "estimates",
+    on_event=None,
 ) -> dict:
     """Plan, select and execute one assembly; returns the trial's row for Tables III-IV.
 
     `method` "estimates" selects by a lookup in `estimates` ({action: EstimateTable});
     "online" by walkouts from the current state at each connect (`OnlineSelector`;
     `estimates` is unused). `faults` are injected as the supervisor's events reach them
-    (see `Fault`)."""
+    (see `Fault`). `on_event(event)`, if given, is called with each supervisor `Event` as
+    it happens (a progress bar's hook)."""
     from ccb.diagrams.recording import find_visualizer, start_meshcat, write_recording
     from ccb.models.furniture import load_furniture
 
@@ -319,6 +321,8 @@ def run_trial(
             active = requested
         events = supervisor.state(context).events
         new, seen = events[seen:], len(events)
+        for event in new if on_event is not None else ():
+            on_event(event)
         for fault, match in list(pending):  # after the welds: a drop releases a grasp just made
             if any(map(match, new)):
                 fault.apply(diagram, simulator.get_mutable_context())

@@ -132,8 +132,9 @@ def run_trials(
             if s in done:
                 on_trial(done[s])
 
+    steps = len(plan.actions)  # the bar counts the plan's actions (pick-up, insert, ...)
     bar = tqdm(
-        total=trials, initial=len(done), disable=not progress, unit="trial",
+        total=trials * steps, initial=len(done) * steps, disable=not progress, unit="step",
         desc=f"assemble {spec.name}", dynamic_ncols=True,
     )  # fmt: skip
     try:
@@ -141,11 +142,13 @@ def run_trials(
             if s in done:
                 continue
             started = time.perf_counter()
+            steps_bar = _StepsBar(bar, s, steps)
             try:
                 row = run_trial(
                     replace(base, seed=s).validate(), estimates, basis,
                     record=record if s == seed else None, max_sim_s=max_sim_s,
                     faults=_bumps(basis, plan, bump, s), method=method,
+                    on_event=steps_bar.event,
                 )  # fmt: skip
             except RuntimeError as e:  # Drake's (a solver failure); the trials so far are kept
                 first = (str(e).strip().splitlines() or [type(e).__name__])[0].split(". ")[0]
@@ -158,7 +161,7 @@ def run_trials(
             if log is not None:
                 log.append(row)
             done[s] = row
-            bar.update(1)
+            steps_bar.trial_done()
             if on_trial is not None:
                 on_trial(row)
     finally:
@@ -167,6 +170,32 @@ def run_trials(
             log.close()
     rows = [done[s] for s in seeds]
     return {"furniture": spec.name, "trials": rows, "summary": summarize(rows)}
+
+
+class _StepsBar:
+    """Advances the trials' bar by one as each of a trial's `steps` plan actions ends (when
+    the next starts), and shows the step under way; a trial that ends early (a failure)
+    moves the bar past its remaining actions."""
+
+    def __init__(self, bar, seed: int, steps: int) -> None:
+        self.bar, self.seed, self.steps = bar, seed, steps
+        self.started: set[str] = set()  # the plan's actions this trial has begun
+        self.ended = 0  # of them, advanced on the bar
+        bar.set_postfix_str(f"seed {seed}: building the station")
+
+    def event(self, event) -> None:
+        from ccb.systems.events import EventKind
+
+        self.bar.set_postfix_str(f"seed {self.seed}: {event.text}", refresh=False)
+        if event.kind is EventKind.STEP and event.action not in self.started:
+            if self.started and self.ended < self.steps - 1:
+                self.bar.update(1)
+                self.ended += 1
+            self.started.add(event.action)
+        self.bar.refresh()
+
+    def trial_done(self) -> None:
+        self.bar.update(self.steps - self.ended)
 
 
 def _check_int(name: str, value, low: int) -> None:
