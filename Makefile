@@ -12,7 +12,9 @@ $(BIN)/python:
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
 $(STAMP): $(BIN)/python pyproject.toml
-	$(BIN)/python -m pip install --quiet -e ".[dev,dask]"
+	@# setuptools' "Editable installation" note is information only (a meta-path-finder install)
+	PYTHONWARNINGS="ignore:Editable installation" $(BIN)/python -m pip install --quiet -e ".[dev,dask]"
+	$(BIN)/python -m ccb.warmup  # compile the numba kernels now, not in the first command
 	touch $(STAMP)
 
 install: $(STAMP)
