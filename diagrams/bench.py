@@ -62,6 +62,7 @@ from dataclasses import dataclass, replace
 from importlib import metadata
 
 import numpy as np
+from tqdm import tqdm
 
 from ccb.basis import default_basis
 from ccb.composer import CompiledUpdate, Composer, Progress
@@ -373,36 +374,59 @@ def _assembly(scale: Scale, on: WalkoutConfig, robot, arm) -> tuple[dict, dict]:
     return wall, factor
 
 
+PHASES = 10  # the bar's: 4 walkout runs (fidelity x workers), then 6 single figures
+
+
 def run_bench(
     quick: bool = True,
     scale: Scale | None = None,
     seed: int = 0,
     robot: str | None = None,
     arm: str | None = None,
+    progress: bool = True,
 ) -> dict:
     """Every figure of the bench (see the module docstring), as a JSON-ready dict, on
     `robot` (a shipped robot's name or a description's YAML path; None is Baxter) and its
-    `arm` (None: its first), with that arm's shipped estimates for selection and assembly."""
+    `arm` (None: its first), with that arm's shipped estimates for selection and assembly.
+    `progress`: a bar on stderr, one step per phase, naming the phase under way."""
     on = WalkoutConfig(robot=robot or DEFAULT_ROBOT, arm=arm or "").validate()
     scale = scale or (QUICK if quick else FULL)
     cores = os.cpu_count() or 1
     rates = {f: {"workers_1": [], "workers_all": []} for f in ("dynamic", "kinematic")}
     startup = {f: {} for f in rates}
     montecarlo, agreement = [], []
-    for fidelity, by_workers in rates.items():
-        for key, workers in (("workers_1", 1), ("workers_all", cores)):
-            startup[fidelity][key] = _startup_s(fidelity, workers, scale, seed + 1, on)
-            for _ in range(scale.repeats):
-                rate, results = _walkout_rate(fidelity, workers, scale, seed, on)
-                by_workers[key].append(rate)
-                if fidelity == "dynamic" and key == "workers_1":
-                    mc_rate, phis = _montecarlo_rate(scale, seed, on)
-                    montecarlo.append(mc_rate)
-                    agreement.append(_agreement(results, phis))
-    runner.shutdown_pools()  # the bench's pool processes hold memory the rest does not need
+    bar = tqdm(total=PHASES, desc="bench", unit="phase", disable=not progress, dynamic_ncols=True)
+
+    def phase(name: str, run, *args):
+        bar.set_postfix_str(name)
+        out = run(*args)
+        bar.update(1)
+        return out
+
+    def walkouts(fidelity: str, key: str, workers: int) -> None:
+        startup[fidelity][key] = _startup_s(fidelity, workers, scale, seed + 1, on)
+        for _ in range(scale.repeats):
+            rate, results = _walkout_rate(fidelity, workers, scale, seed, on)
+            rates[fidelity][key].append(rate)
+            if fidelity == "dynamic" and key == "workers_1":
+                mc_rate, phis = _montecarlo_rate(scale, seed, on)
+                montecarlo.append(mc_rate)
+                agreement.append(_agreement(results, phis))
+
+    with bar:
+        for fidelity in rates:
+            for key, workers in (("workers_1", 1), ("workers_all", cores)):
+                extra = " and MonteCarloSimulation" if (fidelity, workers) == ("dynamic", 1) else ""
+                name = f"{fidelity} walkouts, {workers} worker{'s' * (workers > 1)}{extra}"
+                phase(name, walkouts, fidelity, key, workers)
+        runner.shutdown_pools()  # the bench's pool processes hold memory the rest does not need
+        update, bare, floor = phase("update and floor", _update_and_floor, scale, on)
+        plant_step = phase("plant step", _plant_step_us, scale, on)
+        fidelity_figure = phase("walkout fidelity", _fidelity, scale, on)
+        planning = phase("planning", _planning, scale)
+        selection = phase("selection", _selection_us, scale, on)
+        wall, factor = phase("assembly", _assembly, scale, on, robot, arm)
     dynamic = rates["dynamic"]
-    update, bare, floor = _update_and_floor(scale, on)
-    wall, factor = _assembly(scale, on, robot, arm)
     return {
         "machine": {
             "cpu_count": cores,
@@ -425,10 +449,10 @@ def run_bench(
         "update_bare_us": stats(bare),
         "floor_us": stats(floor),
         "update_over_floor": stats(u / f for u, f in zip(update, floor, strict=True)),
-        "plant_step_us": _plant_step_us(scale, on),
-        "walkout_fidelity": _fidelity(scale, on),
-        "planning_s": _planning(scale),
-        "selection_us": _selection_us(scale, on),
+        "plant_step_us": plant_step,
+        "walkout_fidelity": fidelity_figure,
+        "planning_s": planning,
+        "selection_us": selection,
         "assembly_wall_s": wall,
         "real_time_factor": factor,
     }
