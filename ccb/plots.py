@@ -10,6 +10,8 @@ returns it for the caller to show or save (``fig.savefig("out.png")``).
 
 from __future__ import annotations
 
+import re
+from collections import Counter
 from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
@@ -68,7 +70,7 @@ def plot_estimates(table, paper: Mapping[str, float] | None = None, title: str |
     )
     ax.set_ylim(0.0, 1.15)
     ax.set_ylabel("P̂(s′ | s, a)  [–]")
-    ax.set_title(title or f"{table.action}: {table.method} estimates, 95 % intervals")
+    ax.set_title(title or f"{table_caption(table)}; 95 % intervals", fontsize="medium")
     ax.legend(loc="upper right", ncols=2, fontsize="small")
     ax.grid(axis="y", alpha=0.3)
     return fig
@@ -131,4 +133,165 @@ def plot_calibration(pairs: Iterable[tuple[str, float, int, int]], title: str | 
     ax.set_title(title or "calibration: p̂ against execution")
     ax.legend(fontsize="small", loc="upper left")
     ax.grid(alpha=0.3)
+    return fig
+
+
+# ---- graphs, drawn without graphviz's `dot` binary ---------------------------------------
+
+_UNNAMED = re.compile(r"drake/(?:\w+/)*(\w+)@[0-9a-f]+")  # Drake's default system name
+_BLUE = "#1f5fa8"  # the compose slot and a connect action's controllers, as in the DOT
+_NODE_STYLES = {  # box style, face colour, text colour
+    "condition": ("round,pad=0.35", "white", "black"),
+    "effect": ("round4,pad=0.35", "#eef3e8", "black"),
+    "controller": ("square,pad=0.35", "white", "black"),
+    "slot": ("square,pad=0.35", _BLUE, "white"),
+    "step": ("round,pad=0.35", "#f4f4f4", "black"),
+    "system": ("square,pad=0.3", "#f4f4f4", "black"),
+}
+
+
+def table_caption(table) -> str:
+    """What an :class:`ccb.estimates.EstimateTable` was measured from, for titles: action,
+    start distribution, walkout plant step [s] (dynamic tables), fidelity, robot and n."""
+    dt = f", dt = {table.time_step:g} s" if table.fidelity == "dynamic" and table.time_step else ""
+    n = table.walkouts_per_composition or table.estimates[0].n
+    return (
+        f"{table.action}: {table.starts} starts{dt}, {table.fidelity} {table.method}, "
+        f"{table.robot}, n = {n}"
+    )
+
+
+def plot_causal_graph(basis, name: str, title: str | None = None):
+    """The causal graph `name` of a :class:`ccb.basis.CausalControlBasis` as a picture:
+    preconditions → controllers → effects, left to right; a connect action's controllers in
+    blue (they are composed). Needs matplotlib and networkx only, no graphviz binary.
+
+    Returns the Figure; each node is a text of its label (gid "node:<label>") and each edge
+    an arrow (gid "edge:<from> -> <to>")."""
+    import networkx as nx
+
+    graph = basis.causal(name)
+    g = nx.DiGraph()
+    kind = "slot" if graph.connect else "controller"
+    for layer, labels, style in (
+        (0, graph.preconditions, "condition"),
+        (1, graph.controllers, kind),
+        (2, graph.effects, "effect"),
+    ):
+        for label in labels:
+            g.add_node(label, layer=layer, style=style)
+    g.add_edges_from((p, c) for p in graph.preconditions for c in graph.controllers)
+    g.add_edges_from((c, e) for c in graph.controllers for e in graph.effects)
+    head = f"causal graph {graph.name}" + (" (connect)" if graph.connect else "")
+    return _draw_graph(g, title or head)
+
+
+def plot_temporal_graph(basis, action: str, composition=None, title: str | None = None):
+    """`action`'s temporal graph as a picture: its steps in order, left to right, the
+    compose slot in blue showing `composition` (a Composition) when given, else the set of
+    controllers it composes (as `CausalControlBasis.temporal_dot`). Returns the Figure, its
+    nodes and edges with gids as in `plot_causal_graph`."""
+    import networkx as nx
+
+    graph = basis.temporal(action)
+    g = nx.DiGraph()
+    labels = []
+    for s in graph.steps:
+        if s.kind == "compose":
+            cg = basis.slot_graph(action)
+            chosen = composition.label if composition else "{" + ", ".join(cg.controllers) + "}"
+            label, style = f"compose {cg.name}\n{chosen}", "slot"
+        else:
+            label, style = s.text.replace("_", " "), "step"
+        labels.append(label)
+        g.add_node(label, layer=len(labels) - 1, style=style)
+    g.add_edges_from(zip(labels, labels[1:], strict=False))
+    head = f"{graph.action}({', '.join('?' + p for p in graph.params)})"
+    return _draw_graph(g, title or f"temporal graph {head}")
+
+
+def system_graph(diagram) -> tuple[list[str], list[tuple[str, str, str, str]]]:
+    """A Drake Diagram's subsystems (names) and its internal connections as (from system,
+    output port, to system, input port), sorted: the structure `GetGraphvizString` draws.
+    An unnamed system ("drake/systems/Adder@00005d...") is named by its class, numbered
+    when its class repeats."""
+    names, seen = {}, Counter()
+    for system in diagram.GetSystems():
+        name = system.get_name()
+        if (unnamed := _UNNAMED.fullmatch(name)) is not None:
+            seen[unnamed[1]] += 1
+            name = unnamed[1] + (f" {seen[unnamed[1]]}" if seen[unnamed[1]] > 1 else "")
+        names[id(system)] = name
+    edges = sorted(
+        (names[id(src)], src.get_output_port(o).get_name(), names[id(dst)],
+         dst.get_input_port(i).get_name())
+        for (dst, i), (src, o) in diagram.connection_map().items()
+    )  # fmt: skip
+    return list(names.values()), edges
+
+
+def describe_system_diagram(diagram) -> str:
+    """The short text form of a Drake Diagram, where a picture cannot be shown: its
+    subsystems, then one line per connection, "system.output → system.input"."""
+    systems, edges = system_graph(diagram)
+    lines = [f"{diagram.get_name()}: {len(systems)} systems, {len(edges)} connections"]
+    lines += [f"  {s}" for s in systems]
+    lines += [f"  {a}.{o} → {b}.{i}" for a, o, b, i in edges]
+    return "\n".join(lines)
+
+
+def plot_system_diagram(diagram, title: str | None = None):
+    """A Drake Diagram as a picture: one box per subsystem, one arrow per pair of connected
+    subsystems (however many ports join them), laid out left to right in the order signals
+    flow (feedback loops share a column); `describe_system_diagram` lists the ports. Returns
+    the Figure, its nodes and edges with gids as in `plot_causal_graph`."""
+    import networkx as nx
+
+    systems, edges = system_graph(diagram)
+    g = nx.DiGraph()
+    g.add_nodes_from(systems, style="system")
+    g.add_edges_from((a, b) for a, _, b, _ in edges if a != b)
+    dag = nx.condensation(g)  # strongly connected components: a DAG to layer
+    for layer, members in enumerate(nx.topological_generations(dag)):
+        for c in members:
+            for name in dag.nodes[c]["members"]:
+                g.nodes[name]["layer"] = layer
+    return _draw_graph(g, title or diagram.get_name(), font=7)
+
+
+def _draw_graph(g, title: str, font: float = 9):
+    """Draw a networkx DiGraph whose nodes carry "layer" (column) and "style" (a key of
+    _NODE_STYLES): a text box per node, an arrow per edge, on a new Figure."""
+    import networkx as nx
+
+    layers = max(d["layer"] for _, d in g.nodes(data=True)) + 1
+    tallest = max(sum(d["layer"] == k for _, d in g.nodes(data=True)) for k in range(layers))
+    pos = nx.multipartite_layout(g, subset_key="layer", align="vertical", scale=1.0)
+    fig = Figure(figsize=(max(4.0, 2.1 * layers), max(1.6, 0.75 * tallest + 0.8)))
+    ax = fig.add_subplot()
+    texts = {}
+    for node, data in g.nodes(data=True):
+        box, face, colour = _NODE_STYLES[data["style"]]
+        x, y = pos[node]
+        texts[node] = ax.text(
+            x, y, node, ha="center", va="center", fontsize=font, color=colour, zorder=3,
+            bbox={"boxstyle": box, "facecolor": face, "edgecolor": "0.3"}, gid=f"node:{node}",
+        )  # fmt: skip
+    for a, b in g.edges():
+        back = g.nodes[b]["layer"] <= g.nodes[a]["layer"]  # feedback: curve it aside
+        ax.annotate(
+            "", xy=(0.5, 0.5), xycoords=texts[b], xytext=(0.5, 0.5), textcoords=texts[a],
+            arrowprops={
+                "arrowstyle": "-|>", "color": "0.35", "shrinkA": 0, "shrinkB": 0,
+                "patchA": texts[a].get_bbox_patch(), "patchB": texts[b].get_bbox_patch(),
+                "connectionstyle": "arc3,rad=0.3" if back else "arc3",
+            },
+            gid=f"edge:{a} -> {b}",
+        )  # fmt: skip
+    xs, ys = zip(*pos.values(), strict=True)
+    pad_x = 0.6 / max(layers - 1, 1) + 0.25
+    ax.set_xlim(min(xs) - pad_x, max(xs) + pad_x)
+    ax.set_ylim(min(ys) - 0.5, max(ys) + 0.5)
+    ax.set_axis_off()
+    ax.set_title(title, fontsize=font + 1)
     return fig

@@ -58,3 +58,83 @@ def test_plot_calibration_points_and_diagonal(insert_table):
     assert len(ax.containers) == 2  # one errorbar per pair
     assert len(ax.get_lines()) >= 1 + 2  # the diagonal and the two points
     fig.savefig(io.BytesIO(), format="png")  # renders under Agg
+
+
+# ---- graphs without graphviz -------------------------------------------------------------
+
+
+@pytest.fixture
+def no_dot(tmp_path, monkeypatch):
+    """A PATH with no graphviz `dot` on it, as on a fresh machine."""
+    import shutil
+
+    monkeypatch.setenv("PATH", str(tmp_path))
+    assert shutil.which("dot") is None
+
+
+def _gids(fig, kind: str) -> set[str]:
+    ax = fig.axes[0]
+    return {a.get_gid()[len(kind) + 1 :] for a in ax.texts if (a.get_gid() or "").startswith(kind)}
+
+
+def test_the_causal_graph_is_a_picture_of_its_nodes_and_edges(no_dot):
+    from ccb.basis import default_basis
+
+    basis = default_basis()
+    graph = basis.causal("insert")
+    fig = plots.plot_causal_graph(basis, "insert")
+    assert isinstance(fig, Figure)
+    assert _gids(fig, "node") == {*graph.preconditions, *graph.controllers, *graph.effects}
+    edges = _gids(fig, "edge")
+    assert f"{graph.preconditions[0]} -> pos" in edges
+    assert "rot -> connected(?obj, ?target)" in edges
+    assert len(edges) == len(graph.controllers) * (len(graph.preconditions) + len(graph.effects))
+    assert "(connect)" in fig.axes[0].get_title()
+    fig.savefig(io.BytesIO(), format="png")  # it renders headless
+
+
+def test_the_temporal_graph_shows_its_steps_in_order_and_the_chosen_composition(no_dot):
+    from ccb.basis import default_basis
+    from ccb.composition import Composition
+
+    basis = default_basis()
+    fig = plots.plot_temporal_graph(basis, "insert", Composition.parse("rot ◁ pos"))
+    slot = "compose insert\nrot ◁ pos"
+    assert _gids(fig, "node") == {"move ready", slot, "connect", "gripper open"}
+    assert _gids(fig, "edge") == {
+        f"move ready -> {slot}", f"{slot} -> connect", "connect -> gripper open",
+    }  # fmt: skip
+    assert fig.axes[0].get_title() == "temporal graph insert(?obj, ?target)"
+
+
+def _small_diagram():
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import Adder, ConstantVectorSource, Integrator
+
+    b = DiagramBuilder()
+    source = b.AddNamedSystem("source", ConstantVectorSource([1.0]))
+    adder, integrator = b.AddSystem(Adder(2, 1)), b.AddNamedSystem("integrator", Integrator(1))
+    b.Connect(source.get_output_port(), adder.get_input_port(0))
+    b.Connect(adder.get_output_port(), integrator.get_input_port())
+    b.Connect(integrator.get_output_port(), adder.get_input_port(1))  # a feedback loop
+    diagram = b.Build()
+    diagram.set_name("loop")
+    return diagram
+
+
+def test_a_drake_diagram_is_a_picture_and_a_short_text(no_dot):
+    diagram = _small_diagram()
+    fig = plots.plot_system_diagram(diagram)
+    assert _gids(fig, "node") == {"source", "Adder", "integrator"}  # unnamed: its class
+    assert _gids(fig, "edge") == {"source -> Adder", "Adder -> integrator", "integrator -> Adder"}
+    text = plots.describe_system_diagram(diagram)
+    assert text.splitlines()[0] == "loop: 3 systems, 3 connections"
+    assert "  integrator.y0 → Adder.u1" in text.splitlines()
+    assert len(text) < len(diagram.GetGraphvizString())
+
+
+def test_a_table_caption_names_its_starts_and_time_step(insert_table):
+    caption = plots.table_caption(insert_table)
+    assert f"{insert_table.starts} starts" in caption
+    assert f"dt = {insert_table.time_step:g} s" in caption
+    assert caption in plots.plot_estimates(insert_table).axes[0].get_title()
