@@ -271,6 +271,7 @@ def run_trial(
     method: str = "estimates",
     meshcat=None,
     realtime_rate=None,
+    on_event=None,
 ) -> dict:
     """Plan, select and execute one assembly; returns the trial's row for Tables III-IV.
 
@@ -279,7 +280,8 @@ def run_trial(
     `estimates` is unused). `faults` are injected as the supervisor's events reach them
     (see `Fault`). `meshcat`: a pydrake Meshcat (e.g. `StartMeshcat()`) to show the trial
     in live, or None; `realtime_rate`: the Simulator's target realtime rate (None: 1.0 with
-    a Meshcat, else as fast as possible)."""
+    a Meshcat, else as fast as possible). `on_event(event)`, if given, is called with each
+    supervisor `Event` as it happens (a progress bar's hook)."""
     from ccb.diagrams.recording import check_live, start_viewing, viewer, write_recording
     from ccb.models.furniture import load_furniture
 
@@ -324,6 +326,8 @@ def run_trial(
             active = requested
         events = supervisor.state(context).events
         new, seen = events[seen:], len(events)
+        for event in new if on_event is not None else ():
+            on_event(event)
         for fault, match in list(pending):  # after the welds: a drop releases a grasp just made
             if any(map(match, new)):
                 fault.apply(diagram, simulator.get_mutable_context())
