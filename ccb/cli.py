@@ -521,7 +521,7 @@ def _add_bench(sub) -> None:
 def _run_bench(args) -> dict:
     from ccb.diagrams.bench import run_bench, summary
 
-    report = run_bench(quick=args.quick, robot=args.robot, arm=args.arm)
+    report = run_bench(quick=args.quick, robot=args.robot, arm=args.arm, progress=not args.quiet)
     print("\n".join(summary(report)))
     return report
 
