@@ -46,8 +46,29 @@ def _stopped(signum: int) -> int:
     return 128 + signum
 
 
+class _Help(argparse.HelpFormatter):
+    """Help that states each option's default, unless its help states it already or there
+    is none to state (a flag's False, an unset option's None)."""
+
+    def _get_help_string(self, action) -> str:
+        text, default = action.help or "", action.default
+        if (
+            not action.option_strings
+            or "default" in text
+            or any(default is none for none in (None, False, argparse.SUPPRESS))
+            or default == []
+        ):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse that reports usage errors as one sentence, like every other error."""
+    """argparse that reports usage errors as one sentence, like every other error, and
+    shows every default in its help (`_Help`)."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("formatter_class", _Help)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str):
         raise CcbError(f"{message} (see `{self.prog} --help`)")
@@ -94,6 +115,9 @@ def _seed():
     return _integer(0, MAX_SEED, "a non-negative integer below 2**63")
 
 
+QUIET = "no progress bars"
+RUNS = Path("runs")  # `assemble` without --json: one directory per run in here
+RUN_JSON = "assemble.json"
 PIECE = "a piece: swivel_chair, table, stool, or one on --furniture-path"
 
 
@@ -225,14 +249,22 @@ def _run_station(args) -> dict:
 
 
 def _add_compose(sub) -> None:
+    from ccb.estimates import STARTS
     from ccb.estimators import MAX_STEPS
 
     p = sub.add_parser("compose", help="run one composition of controllers in the station")
-    p.add_argument("--furniture", help=f"{PIECE} (default swivel_chair)")
+    p.add_argument(
+        "--furniture", help=f"{PIECE} (default: swivel_chair for insert, table for screw)"
+    )
     _add_furniture_path(p)
     _add_basis(p)
     _add_robot(p)
     p.add_argument("--action", default="insert", help="a connect action of the basis")
+    p.add_argument(
+        "--starts", choices=STARTS, default="ready",
+        help="ready: a few cm above the target, as execution starts a connect; uniform: "
+        "anywhere within the joint limits, as the paper's walkouts start",
+    )  # fmt: skip
     p.add_argument("--composition", required=True, help='e.g. "pos ◁ rot" (or "pos <| rot")')
     p.add_argument("--part", help="the held part (default: column for insert, leg0 for screw)")
     p.add_argument("--seed", type=_seed(), help="default 0")
@@ -250,9 +282,13 @@ def _run_compose(args) -> dict:
     from ccb.composition import Composition
     from ccb.diagrams.compose import run_compose
     from ccb.diagrams.scenario import load_scenario
+    from ccb.estimators import DEFAULT_FURNITURE, default_furniture
 
+    furniture = args.furniture
+    if furniture is None and args.scenario is None and args.action in DEFAULT_FURNITURE:
+        furniture = default_furniture(args.action)  # the piece whose connections it makes
     scenario = load_scenario(
-        args.scenario, furniture=args.furniture, furniture_path=_furniture_path(args),
+        args.scenario, furniture=furniture, furniture_path=_furniture_path(args),
         seed=args.seed, robot=args.robot, arm=args.arm,
     )  # fmt: skip
     composition = Composition.parse(args.composition)
@@ -267,8 +303,11 @@ def _run_compose(args) -> dict:
         record=args.record,
         meshcat=meshcat,
         realtime_rate=rate,
+        starts=args.starts,
     )
     outcome = "met" if r["met"] else "bad progress" if r["bad_progress"] else "partial"
+    if r["bad_progress"] and args.starts == "uniform":
+        outcome += f" ({_uniform_bad_progress(args, r['composition'], scenario)})"
     potentials = ", ".join(f"{n} {v:.3g}" for n, v in r["potentials"].items())
     print(
         f"{r['composition']} ({args.action} {r['part']} into {r['target']}, seed {scenario.seed}): "
@@ -280,33 +319,62 @@ def _run_compose(args) -> dict:
     return r
 
 
+def _uniform_bad_progress(args, label: str, scenario) -> str:
+    """Why a uniform start's bad progress is no surprise: how often the shipped uniform
+    walkouts of `label` end so, when a table for this action and arm ships."""
+    from ccb.estimates import EstimateTable, default_estimates_path
+
+    note = "expected about a third of the time from uniform starts"
+    arm = f"{scenario.robot_description().name}/{scenario.arm_description().name}"
+    path = default_estimates_path(args.action, "uniform", arm)
+    if args.basis is not None or not path.exists():
+        return f"{note}; --starts ready starts as execution does"
+    e = next((e for e in EstimateTable.load(path).estimates if e.label == label), None)
+    if e is None:
+        return note
+    return f"{note}: {e.bad_progress} of the shipped {e.n} uniform walkouts of {label} end so"
+
+
 def _add_estimate(sub) -> None:
-    from ccb.estimators import MAX_STEPS, MAX_WALKOUTS, MAX_WORKERS, METHODS
+    from ccb.estimates import FIDELITIES, METHODS, STARTS
+    from ccb.estimators import (
+        DEFAULT_READY_NOISE,
+        DEFAULT_WALKOUTS,
+        MAX_STEPS,
+        MAX_WALKOUTS,
+        MAX_WORKERS,
+    )
 
     p = sub.add_parser("estimate", help="estimate P̂(s'|s,a) of every composition of an action")
     p.add_argument("action", help="a connect action of the basis (insert, screw)")
     _add_basis(p)
     p.add_argument(
-        "--walkouts", type=_integer(1, MAX_WALKOUTS), default=500, help="per composition (500)"
+        "--walkouts", type=_integer(1, MAX_WALKOUTS),
+        help=f"per composition (default: {DEFAULT_WALKOUTS}; online runs one: it is "
+        "deterministic from its start)",
+    )  # fmt: skip
+    p.add_argument(
+        "--seed", type=_seed(), default=0, help="walkout k of composition a draws from (seed, a, k)"
     )
-    p.add_argument("--seed", type=_seed(), default=0)
     p.add_argument(
         "--workers", type=_integer(1, MAX_WORKERS), help="local processes (default: all cores)"
     )
     p.add_argument("--scheduler", metavar="ADDR", help="a Dask scheduler, tcp://HOST:PORT")
-    p.add_argument("--method", choices=METHODS, default="walkout")
-    p.add_argument("--fidelity", default="dynamic", help="dynamic (default) or kinematic")
+    p.add_argument("--method", choices=METHODS, default="walkout", help="the estimator")
     p.add_argument(
-        "--starts", default="uniform", help="uniform (the paper's, default) or ready (execution's)"
+        "--fidelity", choices=FIDELITIES, default="dynamic", help="the walkouts' simulation"
+    )
+    p.add_argument(
+        "--starts", choices=STARTS, default="uniform", help="the paper's (uniform) or execution's"
     )
     p.add_argument(
         "--ready-noise",
         type=_number(0.0, math.pi),
-        default=0.02,
-        help="[rad] per joint, for ready starts (0.02)",
+        default=DEFAULT_READY_NOISE,
+        help="[rad] per joint, for ready starts",
     )
     p.add_argument(
-        "--steps", type=_integer(1, MAX_STEPS), default=300, help="T: updates per walkout (300)"
+        "--steps", type=_integer(1, MAX_STEPS), default=300, help="T: updates per walkout"
     )
     p.add_argument(
         "--time-step",
@@ -325,17 +393,23 @@ def _add_estimate(sub) -> None:
     p.add_argument("--out", type=_path, help="write the table here; its checkpoint goes beside it")
     p.add_argument("--json", type=_path, help="write the summary here")
     p.add_argument("--resume", action="store_true", help="continue the checkpoint of --out")
-    p.add_argument("--quiet", action="store_true", default=argparse.SUPPRESS, help="no bar")
     p.set_defaults(run=_run_estimate)
 
 
 def _run_estimate(args) -> dict:
     from ccb.diagrams.runner import run_estimate
     from ccb.estimates import format_table
-    from ccb.estimators import EstimateRequest, checkpoint_path
+    from ccb.estimators import EstimateRequest, checkpoint_path, read_checkpoint
 
     if args.resume and args.out is None:
         raise CcbError("--resume needs --out: the checkpoint lives beside the table")
+    if args.method == "online" and args.walkouts not in (None, 1):
+        raise CcbError(
+            "--method online runs one walkout per composition (it is deterministic from its "
+            "one start): drop --walkouts"
+        )
+    checkpoint = checkpoint_path(args.out) if args.out else None
+    held = len(read_checkpoint(checkpoint)[1]) if args.resume else 0  # before this run
     request = EstimateRequest(
         args.action, method=args.method, fidelity=args.fidelity, n=args.walkouts,
         seed=args.seed, steps=args.steps, starts=args.starts, ready_noise=args.ready_noise,
@@ -348,17 +422,27 @@ def _run_estimate(args) -> dict:
     started = time.perf_counter()
     table = run_estimate(
         request, _basis(args), scenario=scenario, workers=args.workers, scheduler=args.scheduler,
-        checkpoint=checkpoint_path(args.out) if args.out else None, resume=args.resume,
-        progress=not args.quiet,
+        checkpoint=checkpoint, resume=args.resume, progress=not args.quiet,
     )  # fmt: skip
     wall = time.perf_counter() - started
     if args.out:
         table.save(args.out)
-    total = sum(e.n for e in table.estimates)
     print(format_table(table), end="")
-    print(f"{total} walkouts in {wall:.1f} s ({total / wall:.1f}/s)", end="")
+    print(_estimate_done(args.method, sum(e.n for e in table.estimates), held, wall), end="")
     print(f"; table: {args.out}" if args.out else "")
     return {**table.summary_dict(), "wall_s": wall}
+
+
+def _estimate_done(method: str, total: int, held: int, wall: float) -> str:
+    """What the run did: `total` walkouts (point-wise: updates) in the table, `held` of
+    them already in the checkpoint it resumed, in `wall` seconds."""
+    unit = "update" if method == "pointwise" else "walkout"
+    units = f"{unit}{'s' * (total != 1)}"
+    if held >= total:
+        return f"the run was already finished: its checkpoint holds all {total} {units}"
+    ran = total - held
+    line = f"{ran} {unit}{'s' * (ran != 1)} in {wall:.1f} s ({ran / wall:.1f}/s)"
+    return line + (f", after the {held} the checkpoint held" if held else "")
 
 
 def _add_plan(sub) -> None:
@@ -424,7 +508,7 @@ def _add_assemble(sub) -> None:
     _add_furniture_path(p)
     _add_basis(p)
     _add_robot(p)
-    p.add_argument("--trials", type=_integer(1, MAX_TRIALS), default=1, help="trials (1)")
+    p.add_argument("--trials", type=_integer(1, MAX_TRIALS), default=1, help="trials")
     p.add_argument("--seed", type=_seed(), default=0, help="trial k uses seed + k")
     p.add_argument(
         "--estimates", type=_path, nargs="+", action="extend", default=[], metavar="FILE",
@@ -441,9 +525,15 @@ def _add_assemble(sub) -> None:
     )  # fmt: skip
     p.add_argument("--record", type=_path, help="record the first trial to this Meshcat HTML")
     _add_live(p)
-    p.add_argument("--json", type=_path, help="write the trials and summary here")
-    p.add_argument("--resume", action="store_true", help="keep the trials the results hold")
-    p.add_argument("--quiet", action="store_true", default=argparse.SUPPRESS, help="no bar")
+    p.add_argument(
+        "--json", type=_path,
+        help=f"write the trials and summary here (default: {RUNS}/assemble-<time>/{RUN_JSON}, "
+        "a fresh directory per run)",
+    )  # fmt: skip
+    p.add_argument(
+        "--resume", action="store_true",
+        help=f"keep the trials the results hold (without --json: the newest run in {RUNS}/)",
+    )  # fmt: skip
     p.set_defaults(run=_run_assemble)
 
 
@@ -506,7 +596,10 @@ def _run_assemble(args) -> dict:
     failed = [str(t["seed"]) for t in trials if not t["success"]]
     if failed:
         print(f"FAILED: {len(failed)} of {len(trials)} trials (seeds {', '.join(failed)})")
-    print(f"results: {results}" + (f"; recording: {args.record}" if args.record else ""))
+    print(
+        f"results: {args.json} (trials: {results})"
+        + (f"; recording: {args.record}" if args.record else "")
+    )
     return {**report, "results": str(results)}
 
 
@@ -528,9 +621,22 @@ def _run_bench(args) -> dict:
 
 def _trials_path(args) -> Path:
     """Where `assemble` keeps its trials as they end (for --resume): beside --json."""
-    if args.json is None:
-        return Path("assemble.trials.jsonl")
     return args.json.with_name(args.json.name + ".trials.jsonl")
+
+
+def _assemble_json(resume: bool) -> Path:
+    """`assemble`'s --json when none is given: in a fresh run directory
+    `RUNS/assemble-<local time>[-k]/`, so no run overwrites another's; with `resume`, the
+    newest run's (its name sorts by time)."""
+    if resume:
+        runs = sorted(RUNS.glob("assemble-*/")) if RUNS.is_dir() else []
+        if not runs:
+            raise CcbError(f"no run in {RUNS}/ to resume: name its --json")
+        return runs[-1] / RUN_JSON
+    stamp, k = time.strftime("%Y%m%d-%H%M%S"), 1
+    while (run := RUNS / (f"assemble-{stamp}" + (f"-{k}" if k > 1 else ""))).exists():
+        k += 1
+    return run / RUN_JSON
 
 
 def _check_files(args) -> None:
@@ -549,7 +655,9 @@ def _check_files(args) -> None:
         outputs |= {"--out": args.out, "the checkpoint": checkpoint}
         outputs["the checkpoint's lock"] = lock_path(checkpoint)
     if args.verb == "assemble":
-        if args.json is not None and not args.json.name:  # ".", "/": no trials file beside it
+        if args.json is None:
+            args.json = _assemble_json(args.resume)
+        if not args.json.name:  # ".", "/": no trials file beside it
             raise CcbError(f"--json {args.json} is a directory, not a file.")
         trials = _trials_path(args)
         outputs |= {"the trials file": trials, "the trials file's lock": lock_path(trials)}
@@ -572,8 +680,11 @@ def _check_files(args) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The `ccb` argument parser, one sub-command per verb."""
+    from importlib.metadata import version
+
     parser = _Parser(prog="ccb", description=__doc__.splitlines()[0])
-    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("--version", action="version", version=f"ccb {version('ccb')}")
+    parser.add_argument("--quiet", action="store_true", help=QUIET)
     sub = parser.add_subparsers(dest="verb", required=True, parser_class=_Parser)
     _add_station(sub)
     _add_compose(sub)
@@ -581,6 +692,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_plan(sub)
     _add_assemble(sub)
     _add_bench(sub)
+    for verb in sub.choices.values():  # after the verb too; unset, the one before it holds
+        verb.add_argument("--quiet", action="store_true", default=argparse.SUPPRESS, help=QUIET)
     return parser
 
 

@@ -41,6 +41,7 @@ if TYPE_CHECKING:
 _EPS = 1e-9  # slack for float round-off in consistency checks
 METHODS = ("walkout", "pointwise", "online")  # how a table's walkouts were made
 FIDELITIES = ("dynamic", "kinematic")
+STARTS = ("uniform", "ready")  # walkouts' start distributions: the paper's, execution's
 MAX_TABLE_BYTES = 16 << 20  # [bytes] a table is a few KB
 ROBOT = "baxter/right"  # the robot and arm the walkouts ran on; tables before it were all this
 _PHI = ("phi_start", "phi_end")
@@ -469,21 +470,28 @@ class EstimateTable:
 
 
 def format_table(table: EstimateTable) -> str:
-    """The paper's table form as text (composition, P̂, 95% interval, n), best first."""
-    rows = [
-        (e.label, f"{e.p_hat:.3f}", f"[{e.ci95[0]:.3f}, {e.ci95[1]:.3f}]", str(e.n))
-        for e in table.ranked()
-    ]
+    """The paper's table form as text (composition, P̂, 95% interval, n), best first. An
+    online table's walkouts are one per composition, deterministic from one start: no
+    interval is shown, since there is no sample to draw one from."""
+    online = table.method == "online"
+    rows = [(e.label, f"{e.p_hat:.3f}", _interval(e, online), str(e.n)) for e in table.ranked()]
     head = ("composition a", "P̂(s'|s,a)", "95% interval", "n")
     widths = [max(len(r[i]) for r in [head, *rows]) for i in range(4)]
     title = (
         f"{table.action}: {table.method} ({table.fidelity}, T = {table.steps}, seed {table.seed})"
     )
+    if online:
+        title += ": one walkout per composition, deterministic from one start"
 
     def line(r: tuple[str, ...]) -> str:
         return f"{r[0]:<{widths[0]}}  {r[1]:>{widths[1]}}  {r[2]:>{widths[2]}}  {r[3]:>{widths[3]}}"
 
     return "\n".join([title, line(head), *map(line, rows)]) + "\n"
+
+
+def _interval(e: Estimate, online: bool) -> str:
+    """The estimate's 95 % interval as text; none for an online table's one walkout."""
+    return "—" if online else f"[{e.ci95[0]:.3f}, {e.ci95[1]:.3f}]"
 
 
 # ---- checkpoints ------------------------------------------------------------------------

@@ -36,6 +36,7 @@ if TYPE_CHECKING:
 
 DEFAULT_FURNITURE = {"insert": "swivel_chair", "screw": "table"}
 # Bounds on a request, far above any real run and far below what exhausts memory or time.
+DEFAULT_WALKOUTS = 500  # per composition, the paper's
 MAX_WALKOUTS = 1_000_000  # per composition (the paper used 500)
 MAX_STEPS = 100_000  # T, updates per walkout (the paper's is 300)
 MAX_WORKERS = 1024  # local processes
@@ -53,9 +54,11 @@ class EstimateRequest:
       each (Eq. 1).
     - ``pointwise``: `n` sampled states per composition, one update each; the table records
       fidelity ``kinematic`` and `steps` 1, since that is what it computed.
-    - ``online``: `n` walkouts of every composition from the one state `start` =
+    - ``online``: one walkout of every composition from the one state `start` =
       (q_start, q_goal, X_WT) (default: sampled from `seed`). A walkout is deterministic
-      given its state, so the n walkouts of a composition agree and n = 1 suffices.
+      given its state, so more would only repeat it: `n` is 1 or None.
+
+    `n` None: `DEFAULT_WALKOUTS` (online: 1); `per_composition` is the number run.
 
     `starts`: the walkouts' start distribution, ``uniform`` (the paper's) or ``ready`` (the
     supervisor's ready pose, each joint off by U[-ready_noise, ready_noise] [rad]).
@@ -68,7 +71,7 @@ class EstimateRequest:
     action: str
     method: str = "walkout"
     fidelity: str = "dynamic"
-    n: int = 500  # walkouts (or sampled states) per composition
+    n: int | None = None  # walkouts (or sampled states) per composition
     seed: int = 0
     steps: int = 300  # T: controller updates per walkout, at most
     starts: str = "uniform"
@@ -78,13 +81,26 @@ class EstimateRequest:
     furniture_path: tuple[str, ...] = ()
     start: Any = None  # online only: (q_start [rad], q_goal [rad], X_WT)
 
+    @property
+    def per_composition(self) -> int:
+        """The walkouts (or sampled states) run per composition: `n`, or its default."""
+        if self.n is None:
+            return 1 if self.method == "online" else DEFAULT_WALKOUTS
+        return self.n
+
     def validate(self, basis: CausalControlBasis, workers: int | None = None):
         """The action space of the request, or EstimatesError naming its first bad field."""
         if self.start is not None and self.method != "online":
             raise EstimatesError("a start state is only for the online method.")
+        if self.method == "online" and self.n is not None and _integer(self.n) != 1:
+            raise EstimatesError(
+                "the online method runs one walkout per composition (it is deterministic "
+                f"from its one start), not {self.n!r}."
+            )
         return check_request(
-            basis, self.action, method=self.method, n=self.n, steps=self.steps, seed=self.seed,
-            workers=workers, time_step=self.time_step, ready_noise=self.ready_noise,
+            basis, self.action, method=self.method, n=self.per_composition, steps=self.steps,
+            seed=self.seed, workers=workers, time_step=self.time_step,
+            ready_noise=self.ready_noise,
         )  # fmt: skip
 
 

@@ -6,8 +6,11 @@ composition → station `<side>_arm_desired_state`. Each controller's goal is an
 input `goal_<name>` (a RigidTransform X_WGoal, or a target angle for screw), and the
 controlled frame is the exported input `grasp` (X_GF: the held part's site in the gripper).
 
-`run_compose` drives the held part's site to its target site from a seeded random start,
-stopping early when the composition meets its objectives or makes bad progress.
+`run_compose` drives the held part's site to its target site from a seeded start, stopping
+early when the composition meets its objectives or makes bad progress. The start is drawn
+as the ready walkouts draw theirs (`ccb.diagrams.walkout.ready_start`: the held site a few
+centimetres above its target, as execution's `move ready` leaves it, each joint a little
+off), or uniformly within the joint limits, as the paper's walkouts start.
 """
 
 from __future__ import annotations
@@ -41,8 +44,10 @@ from ccb.diagrams.station import (
     build_station,
     check_scenario,
 )
-from ccb.diagrams.walkout import connect_task
+from ccb.diagrams.walkout import connect_task, ready_start
 from ccb.errors import ControllerError, ModelError
+from ccb.estimates import STARTS
+from ccb.estimators import DEFAULT_READY_NOISE
 from ccb.io import check_outputs
 from ccb.models.furniture import site_in_gripper
 from ccb.systems.composition import (
@@ -175,6 +180,39 @@ def sample_start(diagram, context, rng, part: str, tries: int = 500) -> np.ndarr
     raise ModelError(f"no collision-free start with {part!r} in hand in {tries} samples")
 
 
+def sample_ready_start(
+    diagram,
+    context,
+    rng,
+    part: str,
+    X_WS: RigidTransform,
+    X_GF: RigidTransform,
+    angles,
+    distance=(0.05, 0.07),
+    noise: float = DEFAULT_READY_NOISE,
+    tries: int = 50,
+) -> np.ndarray:
+    """A ready start (`ready_start`): the held site (X_GF in the gripper) U[distance] [m]
+    above the target site X_WS at its allowed rotation (`angles`) nearest the arm's neutral
+    pose, IK seeded there, each joint off by U[-noise, noise] [rad]; collision-free with the
+    part in hand. A ModelError after `tries` draws."""
+    kin = _compose_diagram(diagram, "sample_ready_start").kinematics
+    if not isinstance(rng, np.random.Generator):
+        raise ControllerError(f"sampling needs a numpy Generator, not {rng!r}")
+    tries = _positive_int(tries, "tries")
+    q_seed = np.array(kin.arm.neutral, dtype=float)
+    R_WF = kin.gripper_pose(q_seed).multiply(X_GF).rotation().matrix()
+    X_WF = RigidTransform(FrameGoal(X_WS.GetAsMatrix4(), angles).nearest(R_WF))
+    for _ in range(tries):
+        q = ready_start(kin, X_WF, X_GF, q_seed, rng, distance, noise)
+        if q is None:
+            break  # IK from the same seed fails at every distance alike
+        put_in_hand(diagram, context, part, q)
+        if not in_collision(diagram, context):
+            return q
+    raise ModelError(f"no collision-free ready start with {part!r} in hand in {tries} draws")
+
+
 def set_goals(diagram: ComposeDiagram, context, goals: Mapping, X_GF: RigidTransform) -> None:
     """Fix the diagram's goal and grasp inputs in `context`: each goal a FrameGoal, or a
     joint angle [rad] for a joint controller (screw)."""
@@ -263,15 +301,18 @@ def run_compose(
     record=None,
     meshcat=None,
     realtime_rate=None,
+    starts: str = "ready",
 ) -> dict:
-    """One composition from a seeded random start, the part in hand, onto its target site.
+    """One composition from a seeded start, the part in hand, onto its target site.
 
     `composition`: a Composition or its label ("pos ◁ rot"); `steps`: the updates at most,
     a positive integer; `part`: the held part's name (None: the action's default);
     `record`: a path for a Meshcat recording, or None; `meshcat`: a pydrake Meshcat
     (e.g. `StartMeshcat()`) to show the run in live, or None; `realtime_rate`: the
-    Simulator's target realtime rate (None: 1.0 with a Meshcat, else as fast as possible).
-    Bad arguments are typed errors.
+    Simulator's target realtime rate (None: 1.0 with a Meshcat, else as fast as possible);
+    `starts`: ``ready`` (execution's: `sample_ready_start`, at the scenario's walkout ready
+    distance and the walkouts' default noise) or ``uniform`` (the paper's walkouts':
+    `sample_start`). Bad arguments are typed errors.
     """
     from ccb.basis import CausalControlBasis, default_basis
     from ccb.diagrams.recording import check_live, start_viewing, viewer, write_recording
@@ -285,6 +326,8 @@ def run_compose(
     allowed = basis.causal(action).controllers
     composition = Composition.parse(composition).validate_for(allowed)
     steps = _positive_int(steps, "steps")
+    if starts not in STARTS:
+        raise ControllerError(f"unknown start distribution {starts!r}; choose uniform or ready")
     if part is not None and not isinstance(part, str):
         raise ControllerError(f"the part must be a part's name, not {part!r}")
     if record is not None and not isinstance(record, str | os.PathLike):
@@ -298,14 +341,20 @@ def run_compose(
     drawn_in = viewer(meshcat, record)
     diagram = build_compose_diagram(scenario, composition, controllers, meshcat=drawn_in)
     context = diagram.CreateDefaultContext()
-    rng = np.random.default_rng(scenario.seed)
-    q0 = sample_start(diagram, context, rng, task.part)
     station = diagram.station
     plant_context = station.plant.GetMyContextFromRoot(context)
     station.frame(task.part, task.part_site)  # a ModelError naming the part or site if unknown
     X_GF = site_in_gripper(station.plant, station.parts[task.part], task.part_site)
     X_WGoal = station.frame(task.target, task.target_site).CalcPoseInWorld(plant_context)
     diagram.kinematics.check_reachable(X_WGoal.translation(), X_GF)
+    rng = np.random.default_rng(scenario.seed)
+    if starts == "uniform":
+        q0 = sample_start(diagram, context, rng, task.part)
+    else:
+        distance = tuple(scenario.walkout.ready_distance)
+        q0 = sample_ready_start(
+            diagram, context, rng, task.part, X_WGoal, X_GF, task.angles, distance
+        )
     kin = diagram.kinematics
     request = GoalRequest(FrameGoal(X_WGoal.GetAsMatrix4(), task.angles), q0, kin.q_lo, kin.q_hi)
     controllers = {name: system.controller for name, system in diagram.controllers.items()}
@@ -325,6 +374,7 @@ def run_compose(
         target=task.target,
         seed=scenario.seed,
         steps=steps,
+        starts=starts,
         q_start=q0.tolist(),
         q_end=q.tolist(),
     )

@@ -38,6 +38,7 @@ import ctypes
 import math
 import multiprocessing
 import os
+import re
 import signal
 import sys
 import threading
@@ -215,7 +216,8 @@ def run_walkouts(
     try:
         chunks = _execute(config, basis_yaml, method, seed, todo, start, workers, client, scheduler)
         bar = tqdm(
-            total=len(items), initial=len(done), disable=not progress, unit="walkout",
+            total=len(items), initial=len(done), disable=not progress,
+            unit="update" if method == "pointwise" else "walkout",
             desc=f"{config.action} {method} ({config.fidelity})", dynamic_ncols=True,
         )  # fmt: skip
         try:
@@ -379,6 +381,11 @@ def shutdown_pools() -> None:
 
 
 def _on_pool(workers: int, args, todo, start) -> Iterator[list[WalkoutResult]]:
+    if getattr(multiprocessing.current_process(), "_inheriting", False):
+        # A worker process still starting, importing an unguarded main script that starts
+        # walkouts: end it quietly (multiprocessing would print a traceback per worker); its
+        # owner says why (`_unguarded_main`).
+        os._exit(1)
     chunks = _chunks(todo, workers)
     pool = _pool(workers)
     try:
@@ -389,6 +396,12 @@ def _on_pool(workers: int, args, todo, start) -> Iterator[list[WalkoutResult]]:
                 yield _result(future)
     except BrokenProcessPool:
         _pools.pop(workers, None)  # never reuse a broken pool
+        if (script := _unguarded_main()) is not None:
+            raise ExecutionError(
+                f"the walkout worker processes died re-running {script}, which starts walkouts "
+                'as it is imported: add `if __name__ == "__main__":` around its top-level code '
+                "(each worker process imports the main script)."
+            ) from None
         raise ExecutionError(
             "a walkout worker process died; the walkouts finished so far are in the "
             "checkpoint, if any (resume to continue)."
@@ -397,6 +410,21 @@ def _on_pool(workers: int, args, todo, start) -> Iterator[list[WalkoutResult]]:
         _pools.pop(workers, None)
         _terminate(pool)
         raise
+
+
+def _unguarded_main() -> str | None:
+    """The main script's path if it has no ``if __name__ == "__main__":`` guard, else None.
+    A worker process of the pool imports the main script first (as with any non-fork start
+    method); one without the guard starts walkouts again there, which multiprocessing
+    refuses in a process still starting, and the worker dies."""
+    path = getattr(sys.modules.get("__main__"), "__file__", None)
+    if not path:  # an interactive session, `python -c`, a notebook: nothing to re-import
+        return None
+    try:
+        source = Path(path).read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return None
+    return None if re.search(r"""__name__\s*==\s*['"]__main__['"]""", source) else path
 
 
 def _terminate(pool: ProcessPoolExecutor) -> None:
@@ -553,7 +581,8 @@ def run_estimate(
     basis = default_basis() if basis is None else basis
     space = request.validate(basis, workers)
     r = request
-    n, seed, steps, ready_noise = int(r.n), int(r.seed), int(r.steps), float(r.ready_noise)
+    n, seed, steps = int(r.per_composition), int(r.seed), int(r.steps)
+    ready_noise = float(r.ready_noise)
     path = r.furniture_path or scenario.furniture_path
     spec = load_furniture(default_furniture(r.action, r.furniture), path)
     step = {} if r.time_step is None else {"time_step": float(r.time_step)}

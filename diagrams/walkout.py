@@ -88,7 +88,7 @@ from ccb.controllers import (
     goals_for,
 )
 from ccb.errors import CcbError, ControllerError, ModelError
-from ccb.estimates import WalkoutResult, walkout_seed
+from ccb.estimates import FIDELITIES, STARTS, WalkoutResult, walkout_seed
 from ccb.estimators import DEFAULT_READY_NOISE, non_negative_int
 from ccb.models.furniture import (
     FurnitureSpec,
@@ -110,8 +110,6 @@ from ccb.systems.composition import add_composition
 from ccb.systems.controllers import ControllerSystem
 from ccb.systems.kinematics import ArmKinematics
 
-FIDELITIES = ("dynamic", "kinematic")
-STARTS = ("uniform", "ready")
 TARGET_ANCHOR = "target_anchor"  # the world frame the target is welded to
 READY_TRIES = 3  # ready starts drawn near one goal before another goal is drawn
 
@@ -436,6 +434,31 @@ def _checked_pose(X, what: str) -> RigidTransform:
     return X if isinstance(X, RigidTransform) else RigidTransform(M)
 
 
+def ready_start(
+    kinematics: ArmKinematics,
+    X_WF: RigidTransform,
+    X_GF: RigidTransform,
+    q_seed: np.ndarray,
+    rng: np.random.Generator,
+    distance: tuple[float, float],
+    noise: float,
+    joints: Mapping[int, float] | None = None,
+) -> np.ndarray | None:
+    """Arm angles [rad] of a ready start: the held site (X_GF in the gripper) U[distance]
+    [m] above its goal pose X_WF along the goal's z axis, by IK seeded at q_seed; then each
+    joint of `joints` (index -> angle [rad]) set, and every joint off by U[-noise, noise]
+    [rad], within the limits. None when IK fails. Walkouts (`WalkoutWorker.sample`) and
+    `ccb compose` (`run_compose`) draw ready starts with it."""
+    up = RigidTransform([0.0, 0.0, rng.uniform(*distance)])
+    q = kinematics.solve_ik(X_WF.multiply(up).multiply(X_GF.inverse()), q_seed)
+    if q is None:
+        return None
+    for j, angle in (joints or {}).items():
+        q[j] = angle
+    lo, hi = kinematics.q_lo, kinematics.q_hi
+    return np.clip(q + rng.uniform(-noise, noise, len(q)), lo, hi)
+
+
 @dataclass
 class _Run:
     """A composition's reusable simulation: diagram, simulator and context."""
@@ -556,14 +579,14 @@ class WalkoutWorker:
         goal is set from the start (screw: the wrist turned by θ) starts where its goal is
         θ away. None when IK fails."""
         c, kin = self.config, self.kinematics
-        X_goal = self.site_pose(q_goal)
-        up = RigidTransform([0.0, 0.0, rng.uniform(*c.ready_distance)])
-        q = kin.solve_ik(X_goal.multiply(up).multiply(self.X_GF.inverse()), q_goal)
-        if q is None:
-            return None
-        for j, controller in self._joint_controllers():  # a goal set from the start (screw)
-            q[j] = controller.start_for(q_goal[j], kin.q_lo[j], kin.q_hi[j])
-        return np.clip(q + rng.uniform(-c.ready_noise, c.ready_noise, len(q)), kin.q_lo, kin.q_hi)
+        joints = {  # a goal set from the start (screw)
+            j: controller.start_for(q_goal[j], kin.q_lo[j], kin.q_hi[j])
+            for j, controller in self._joint_controllers()
+        }
+        return ready_start(
+            kin, self.site_pose(q_goal), self.X_GF, q_goal, rng, c.ready_distance, c.ready_noise,
+            joints,
+        )  # fmt: skip
 
     def _joint_controllers(self):
         """(joint index, controller) of the controllers that drive one arm joint (screw)."""
