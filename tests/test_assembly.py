@@ -207,9 +207,10 @@ def test_a_simulation_that_fails_is_one_line(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     code, out, err = run(capsys, "--quiet", "assemble", "swivel_chair")
     assert code == 2
+    (run_dir,) = (tmp_path / "runs").iterdir()  # a fresh run directory, without --json
     assert err.strip().splitlines() == [
         "ccb: error: the simulation of trial seed 0 failed (The Hessian of the momentum cost "
-        "is NaN); the trials before it are in assemble.trials.jsonl"
+        f"is NaN); the trials before it are in runs/{run_dir.name}/assemble.json.trials.jsonl"
     ]
 
 

@@ -201,7 +201,7 @@ def test_a_bad_estimates_file_is_one_sentence(tmp_path, monkeypatch, capsys, mak
     path.write_text(json.dumps(make(shipped())))
     line = bad(capsys, "--quiet", "assemble", "swivel_chair", "--estimates", str(path))
     assert message in line and str(path) in line
-    assert not (tmp_path / "assemble.trials.jsonl").exists()  # refused before any trial
+    assert not (tmp_path / "runs").exists()  # refused before any trial
 
 
 def test_two_estimates_files_for_one_action_are_refused(tmp_path, monkeypatch, capsys):
@@ -214,7 +214,7 @@ def test_two_estimates_files_for_one_action_are_refused(tmp_path, monkeypatch, c
         line == f"ccb: error: estimates files {a} and {b} are both for 'insert': give one "
         "table per action."
     )
-    assert not (tmp_path / "assemble.trials.jsonl").exists()
+    assert not (tmp_path / "runs").exists()
 
 
 @pytest.mark.parametrize("kind", ["directory", "yaml"])

@@ -121,12 +121,12 @@ def test_pointwise_estimates_of_insert_are_probabilities():
 
 def test_online_walkouts_run_every_composition_from_one_state():
     table = estimate(
-        None, "insert", method="online", fidelity="kinematic", n=2, steps=60, workers=1,
+        None, "insert", method="online", fidelity="kinematic", steps=60, workers=1,
         progress=False,
     )  # fmt: skip
-    check_schema(table.summary_dict(), 2)
-    for e in table.estimates:  # one state, deterministic walkouts: both agree
-        assert e.met in (0, 2) and e.bad_progress in (0, 2) and e.partial in (0, 2)
+    check_schema(table.summary_dict(), 1)  # one state, deterministic walkouts: one each
+    with pytest.raises(EstimatesError, match="one walkout per composition"):
+        estimate(None, "insert", method="online", n=2, progress=False)
     with pytest.raises(EstimatesError, match="only for the online method"):
         estimate(None, "insert", start=([0.0] * 7, [0.0] * 7, [[1.0]]), progress=False)
 

@@ -34,7 +34,6 @@ KINEMATIC = ("--fidelity", "kinematic", "--steps", "20", "--workers", "1", "--qu
             ["assemble", "table", "--json", "T", "--record", "T.trials.jsonl"],
             ["trials file and --record"],
         ),
-        (["assemble", "table", "--record", "assemble.trials.jsonl"], ["trials file and --record"]),
         (["station", "--record", "S", "--json", "S"], ["--json and --record are one file"]),
         (["compose", "--composition", "pos ◁ rot", "--record", "C", "--json", "./C"], ["one file"]),
         (["estimate", "insert", "--out", ""], ["--out: expected a path, got an empty string"]),
