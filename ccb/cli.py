@@ -605,7 +605,7 @@ def _run_assemble(args) -> dict:
 
 def _add_bench(sub) -> None:
     p = sub.add_parser("bench", help="measure walkout, update, planning and assembly speed")
-    p.add_argument("--quick", action="store_true", help="a few repeats, within ~3 minutes")
+    p.add_argument("--quick", action="store_true", help="a few repeats: 1.5 min on 2 cores")
     _add_robot(p)
     p.add_argument("--json", type=_path, help="write every figure here")
     p.set_defaults(run=_run_bench)
