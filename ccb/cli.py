@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+import re
 import signal
 import sys
 import time
@@ -321,18 +323,22 @@ def _run_compose(args) -> dict:
 
 def _uniform_bad_progress(args, label: str, scenario) -> str:
     """Why a uniform start's bad progress is no surprise: how often the shipped uniform
-    walkouts of `label` end so, when a table for this action and arm ships."""
+    walkouts of `label` end so, when a table for this action, piece and arm ships."""
     from ccb.estimates import EstimateTable, default_estimates_path
+    from ccb.estimators import DEFAULT_FURNITURE
 
-    note = "expected about a third of the time from uniform starts"
+    hint = "--starts ready starts as execution does"
     arm = f"{scenario.robot_description().name}/{scenario.arm_description().name}"
     path = default_estimates_path(args.action, "uniform", arm)
-    if args.basis is not None or not path.exists():
-        return f"{note}; --starts ready starts as execution does"
-    e = next((e for e in EstimateTable.load(path).estimates if e.label == label), None)
-    if e is None:
-        return note
-    return f"{note}: {e.bad_progress} of the shipped {e.n} uniform walkouts of {label} end so"
+    shipped = args.basis is None and path.exists()
+    if shipped and DEFAULT_FURNITURE.get(args.action) == scenario.furniture:
+        e = next((e for e in EstimateTable.load(path).estimates if e.label == label), None)
+        if e is not None:
+            return (
+                f"expected from uniform starts: {e.bad_progress} of the shipped {e.n} uniform "
+                f"walkouts of {label} end so ({e.bad_progress / e.n:.0%}); {hint}"
+            )
+    return f"common from uniform starts (25–57 % of the shipped tables' walkouts); {hint}"
 
 
 def _add_estimate(sub) -> None:
@@ -527,8 +533,8 @@ def _add_assemble(sub) -> None:
     _add_live(p)
     p.add_argument(
         "--json", type=_path,
-        help=f"write the trials and summary here (default: {RUNS}/assemble-<time>/{RUN_JSON}, "
-        "a fresh directory per run)",
+        help="write the trials and summary here (default: a fresh directory per run, "
+        f"{RUNS}/assemble-<time>-<pid>/{RUN_JSON})",
     )  # fmt: skip
     p.add_argument(
         "--resume", action="store_true",
@@ -624,18 +630,27 @@ def _trials_path(args) -> Path:
     return args.json.with_name(args.json.name + ".trials.jsonl")
 
 
+RUN_NAME = re.compile(r"assemble-(\d{8}-\d{6})-\d+(?:-(\d+))?")  # <local time>-<pid>[-k]
+
+
 def _assemble_json(resume: bool) -> Path:
     """`assemble`'s --json when none is given: in a fresh run directory
-    `RUNS/assemble-<local time>[-k]/`, so no run overwrites another's; with `resume`, the
-    newest run's (its name sorts by time)."""
+    `RUNS/assemble-<local time>-<process id>[-k]/` (created when the run starts), so no run,
+    not even one started in the same second, overwrites another's; with `resume`, the newest
+    run's by its time, then its directory's modification time."""
     if resume:
-        runs = sorted(RUNS.glob("assemble-*/")) if RUNS.is_dir() else []
+        runs = [d for d in RUNS.glob("assemble-*") if d.is_dir() and RUN_NAME.fullmatch(d.name)]
         if not runs:
             raise CcbError(f"no run in {RUNS}/ to resume: name its --json")
-        return runs[-1] / RUN_JSON
-    stamp, k = time.strftime("%Y%m%d-%H%M%S"), 1
+
+        def order(run: Path):
+            stamp, k = RUN_NAME.fullmatch(run.name).groups()
+            return stamp, run.stat().st_mtime, int(k or 1)
+
+        return max(runs, key=order) / RUN_JSON
+    stamp, k = f"{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}", 1
     while (run := RUNS / (f"assemble-{stamp}" + (f"-{k}" if k > 1 else ""))).exists():
-        k += 1
+        k += 1  # the same process, again within the second
     return run / RUN_JSON
 
 

@@ -184,6 +184,8 @@ def read_records(path: str | Path, error: type[Exception], what: str, header=Non
     """
     path = Path(path)
     try:
+        if not stat.S_ISREG(os.stat(path).st_mode):  # opening a FIFO would wait for a writer
+            raise error(f"the {what} {path} is not a regular file")
         lines = path.read_text("utf-8", errors="replace").split("\n")[:-1]
     except FileNotFoundError:
         return None, []

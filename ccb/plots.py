@@ -194,18 +194,16 @@ def plot_temporal_graph(basis, action: str, composition=None, title: str | None 
     import networkx as nx
 
     graph = basis.temporal(action)
-    g = nx.DiGraph()
-    labels = []
-    for s in graph.steps:
+    g = nx.DiGraph()  # nodes are step indices: a step may repeat (close, open, close)
+    for i, s in enumerate(graph.steps):
         if s.kind == "compose":
             cg = basis.slot_graph(action)
             chosen = composition.label if composition else "{" + ", ".join(cg.controllers) + "}"
             label, style = f"compose {cg.name}\n{chosen}", "slot"
         else:
             label, style = s.text.replace("_", " "), "step"
-        labels.append(label)
-        g.add_node(label, layer=len(labels) - 1, style=style)
-    g.add_edges_from(zip(labels, labels[1:], strict=False))
+        g.add_node(i, layer=i, style=style, label=label)
+    g.add_edges_from((i, i + 1) for i in range(len(graph.steps) - 1))
     head = f"{graph.action}({', '.join('?' + p for p in graph.params)})"
     return _draw_graph(g, title or f"temporal graph {head}")
 
@@ -260,8 +258,9 @@ def plot_system_diagram(diagram, title: str | None = None):
 
 
 def _draw_graph(g, title: str, font: float = 9):
-    """Draw a networkx DiGraph whose nodes carry "layer" (column) and "style" (a key of
-    _NODE_STYLES): a text box per node, an arrow per edge, on a new Figure."""
+    """Draw a networkx DiGraph whose nodes carry "layer" (column), "style" (a key of
+    _NODE_STYLES) and optionally "label" (default: the node itself): a text box per node, an
+    arrow per edge, on a new Figure."""
     import networkx as nx
 
     layers = max(d["layer"] for _, d in g.nodes(data=True)) + 1
@@ -272,10 +271,10 @@ def _draw_graph(g, title: str, font: float = 9):
     texts = {}
     for node, data in g.nodes(data=True):
         box, face, colour = _NODE_STYLES[data["style"]]
-        x, y = pos[node]
+        x, y, label = *pos[node], data.get("label", node)
         texts[node] = ax.text(
-            x, y, node, ha="center", va="center", fontsize=font, color=colour, zorder=3,
-            bbox={"boxstyle": box, "facecolor": face, "edgecolor": "0.3"}, gid=f"node:{node}",
+            x, y, label, ha="center", va="center", fontsize=font, color=colour, zorder=3,
+            bbox={"boxstyle": box, "facecolor": face, "edgecolor": "0.3"}, gid=f"node:{label}",
         )  # fmt: skip
     for a, b in g.edges():
         back = g.nodes[b]["layer"] <= g.nodes[a]["layer"]  # feedback: curve it aside
@@ -286,7 +285,7 @@ def _draw_graph(g, title: str, font: float = 9):
                 "patchA": texts[a].get_bbox_patch(), "patchB": texts[b].get_bbox_patch(),
                 "connectionstyle": "arc3,rad=0.3" if back else "arc3",
             },
-            gid=f"edge:{a} -> {b}",
+            gid=f"edge:{g.nodes[a].get('label', a)} -> {g.nodes[b].get('label', b)}",
         )  # fmt: skip
     xs, ys = zip(*pos.values(), strict=True)
     pad_x = 0.6 / max(layers - 1, 1) + 0.25

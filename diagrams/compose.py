@@ -50,6 +50,7 @@ from ccb.estimates import STARTS
 from ccb.estimators import DEFAULT_READY_NOISE
 from ccb.io import check_outputs
 from ccb.models.furniture import site_in_gripper
+from ccb.models.robot_plant import outboard_bodies
 from ccb.systems.composition import (
     STATUS_FIELDS,
     NullspaceComposition,
@@ -157,13 +158,30 @@ def put_in_hand(diagram: ComposeDiagram, context, part: str, q: np.ndarray):
     station.welds.grasp(context, side, part)
 
 
-def in_collision(diagram: ComposeDiagram, context, depth: float = 1e-3) -> bool:
-    """Whether any unfiltered pair of geometries penetrates deeper than `depth` [m]."""
+def in_collision(
+    diagram: ComposeDiagram, context, depth: float = 1e-3, held: str | None = None
+) -> bool:
+    """Whether any unfiltered pair of geometries penetrates deeper than `depth` [m]. The
+    `held` part's pairs with the gripper that holds it do not count: a hand's coarse hull
+    can enclose the grasp point (the Panda's by 2.6 mm), and walkouts ignore them too."""
     diagram = _compose_diagram(diagram, "in_collision")
     if not (is_finite(depth) and depth >= 0):
         raise ControllerError(f"the penetration depth must be >= 0 m, not {depth!r}")
-    query = diagram.station.GetOutputPort("query_object").Eval(_mine(diagram.station, context))
-    return any(p.depth > depth for p in query.ComputePointPairPenetration())
+    station = diagram.station
+    query = station.GetOutputPort("query_object").Eval(_mine(station, context))
+    pairs = [p for p in query.ComputePointPairPenetration() if p.depth > depth]
+    if held is None or not pairs:
+        return bool(pairs)
+    plant, inspector = station.plant, query.inspector()
+    hand = {
+        b.index() for b in outboard_bodies(plant, station.arm_joints(diagram.kinematics.name)[-1])
+    }
+    part = station.part_body(held).index()
+
+    def body(geometry):
+        return plant.GetBodyFromFrameId(inspector.GetFrameId(geometry)).index()
+
+    return any({body(p.id_A), body(p.id_B)} - hand != {part} for p in pairs)
 
 
 def sample_start(diagram, context, rng, part: str, tries: int = 500) -> np.ndarray:
@@ -175,7 +193,7 @@ def sample_start(diagram, context, rng, part: str, tries: int = 500) -> np.ndarr
     for _ in range(tries):
         q = rng.uniform(kin.q_lo, kin.q_hi)
         put_in_hand(diagram, context, part, q)
-        if not in_collision(diagram, context):
+        if not in_collision(diagram, context, held=part):
             return q
     raise ModelError(f"no collision-free start with {part!r} in hand in {tries} samples")
 
@@ -208,7 +226,7 @@ def sample_ready_start(
         if q is None:
             break  # IK from the same seed fails at every distance alike
         put_in_hand(diagram, context, part, q)
-        if not in_collision(diagram, context):
+        if not in_collision(diagram, context, held=part):
             return q
     raise ModelError(f"no collision-free ready start with {part!r} in hand in {tries} draws")
 

@@ -34,11 +34,11 @@ worker re-imports the main module, as with any non-fork start method.
 
 from __future__ import annotations
 
+import ast
 import ctypes
 import math
 import multiprocessing
 import os
-import re
 import signal
 import sys
 import threading
@@ -421,10 +421,21 @@ def _unguarded_main() -> str | None:
     if not path:  # an interactive session, `python -c`, a notebook: nothing to re-import
         return None
     try:
-        source = Path(path).read_text(encoding="utf-8", errors="replace")
-    except OSError:
+        tree = ast.parse(Path(path).read_text(encoding="utf-8", errors="replace"))
+    except (OSError, SyntaxError, ValueError):
         return None
-    return None if re.search(r"""__name__\s*==\s*['"]__main__['"]""", source) else path
+    return None if any(_is_main_guard(node) for node in tree.body) else path
+
+
+def _is_main_guard(node) -> bool:
+    """Whether a top-level statement is ``if __name__ == "__main__":`` (either way round;
+    the same words in a comment or a string are not a guard)."""
+    if not isinstance(node, ast.If) or not isinstance(test := node.test, ast.Compare):
+        return False
+    if len(test.ops) != 1 or not isinstance(test.ops[0], ast.Eq):
+        return False
+    sides = {ast.dump(side) for side in (test.left, *test.comparators)}
+    return sides == {ast.dump(ast.Name("__name__", ast.Load())), ast.dump(ast.Constant("__main__"))}
 
 
 def _terminate(pool: ProcessPoolExecutor) -> None:

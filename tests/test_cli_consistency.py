@@ -46,8 +46,13 @@ def test_a_uniform_start_that_ends_in_bad_progress_says_it_is_expected(tmp_path)
     out = ccb("compose", "--composition", "pos ◁ rot", "--starts", "uniform", cwd=tmp_path)
     assert out.returncode == 0, out.stderr
     line = out.stdout.strip().splitlines()[-1]
-    assert "bad progress (expected about a third of the time from uniform starts" in line
-    assert re.search(r": \d+ of the shipped 500 uniform walkouts of pos ◁ rot end so\)", line)
+    found = re.search(
+        r"bad progress \(expected from uniform starts: (\d+) of the shipped 500 "
+        r"uniform walkouts of pos ◁ rot end so \((\d+)%\); --starts ready",
+        line,
+    )
+    assert found, line
+    assert round(int(found[1]) / 5) == int(found[2])  # the share it states is its count's
 
 
 def test_the_readme_run_compose_call_meets():
@@ -219,6 +224,7 @@ def test_a_script_without_the_main_guard_is_told_to_add_it(tmp_path):
     script = tmp_path / "unguarded.py"
     script.write_text(
         "from ccb.diagrams.runner import estimate\n"
+        '# the words of a guard in a comment are none: if __name__ == "__main__":\n'
         'estimate(None, "insert", n=2, fidelity="kinematic", steps=5, workers=2, progress=False)\n'
     )
     out = subprocess.run(

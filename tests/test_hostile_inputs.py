@@ -424,3 +424,21 @@ def _write(tmp_path: Path, number: str) -> Path:
     path = tmp_path / "s.yaml"
     path.write_text(f"seed: {number}\n")
     return path
+
+
+@pytest.mark.parametrize(
+    ("args", "log"),
+    [
+        (("estimate", "insert", "--walkouts", "1", "--workers", "1", "--out", "f.json"),
+         "f.json.ckpt.jsonl"),
+        (("assemble", "swivel_chair", "--json", "a.json"), "a.json.trials.jsonl"),
+    ],
+)  # fmt: skip
+def test_a_resume_from_a_fifo_is_refused_not_waited_on(tmp_path, args, log):
+    os.mkfifo(tmp_path / log)
+    done = subprocess.run(
+        [sys.executable, "-m", "ccb.cli", *args, "--resume"], cwd=tmp_path,
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert done.returncode == 2
+    assert done.stderr.strip().endswith(f"{log} is not a regular file"), done.stderr

@@ -107,6 +107,25 @@ def test_the_temporal_graph_shows_its_steps_in_order_and_the_chosen_composition(
     assert fig.axes[0].get_title() == "temporal graph insert(?obj, ?target)"
 
 
+def test_a_step_that_repeats_is_drawn_once_per_time_it_runs(no_dot, tmp_path):
+    import yaml
+
+    from ccb.basis import CausalControlBasis, default_basis
+
+    data = yaml.safe_load(default_basis().to_yaml())
+    steps = data["temporal_graphs"]["pick-up"]["steps"]
+    steps += ["gripper_open", "gripper_close"]  # a regrasp: close, open, close
+    (tmp_path / "basis.yaml").write_text(yaml.safe_dump(data, allow_unicode=True))
+    fig = plots.plot_temporal_graph(
+        CausalControlBasis.from_yaml(tmp_path / "basis.yaml"), "pick-up"
+    )
+    texts = [t for t in fig.axes[0].texts if (t.get_gid() or "").startswith("node:")]
+    assert [t.get_text() for t in texts].count("gripper close") == 2 and len(texts) == len(steps)
+    arrows = [a for a in fig.axes[0].texts if (a.get_gid() or "").startswith("edge:")]
+    assert len(arrows) == len(steps) - 1  # one chain, no step joined back to an earlier one
+    assert arrows[-1].get_gid() == "edge:gripper open -> gripper close"
+
+
 def _small_diagram():
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import Adder, ConstantVectorSource, Integrator

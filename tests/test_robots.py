@@ -438,3 +438,11 @@ def test_the_panda_assembles_a_piece_with_its_shipped_estimates(piece):
     assert len(connects) == (2 if piece == "swivel_chair" else 4)
     assert all(c["attempts"][0]["success"] for c in connects)
     assert all(0.9 < c["p_hat"] <= 1.0 for c in connects)  # the Panda's tables, not Baxter's
+
+
+def test_a_panda_composes_a_screw_holding_a_leg_its_hand_hull_encloses():
+    # The Panda hand's convex hull reaches 2.6 mm into a leg held at its grasp: that pair is
+    # the grasp itself, not a collision, so a start exists and the composition runs.
+    scenario = load_scenario(robot="panda", furniture="table")
+    r = run_compose(scenario, "screw", "pos ◁ rot ◁ screw", steps=60)
+    assert r["part"] == "leg0" and r["met"], r
