@@ -37,11 +37,17 @@ def test_station_meshcat_with_stdin_closed_ends_at_once_and_still_records(tmp_pa
     assert html.stat().st_size > 1e5  # a real recording beside the live view
 
 
+def _interruptible() -> None:
+    """Ctrl-C's default in the child, as from a terminal: a test run started in the background
+    inherits SIGINT ignored, which ccb keeps (as it keeps nohup's)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def start_station() -> tuple[subprocess.Popen, str]:
     """`ccb station --meshcat` waiting on its stdin (a pipe), and its URL."""
     process = subprocess.Popen(
         [sys.executable, "-m", "ccb.cli", *STATION], stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_interruptible,
     )  # fmt: skip
     lines = []
     for line in process.stdout:  # up to the prompt: the run is over, the server still up
