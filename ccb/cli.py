@@ -144,7 +144,7 @@ def _robot_arm(args) -> str:
     """The arm of --robot and --arm as "<robot>/<arm>", checked (a ModelError if not)."""
     from ccb.models.robot import DEFAULT_ROBOT, load_robot
 
-    robot = load_robot(args.robot or DEFAULT_ROBOT)
+    robot = load_robot(DEFAULT_ROBOT if args.robot is None else args.robot)
     return f"{robot.name}/{robot.arm(args.arm).name}"
 
 
@@ -328,8 +328,7 @@ def _uniform_bad_progress(args, label: str, scenario) -> str:
     from ccb.estimators import DEFAULT_FURNITURE
 
     hint = "--starts ready starts as execution does"
-    arm = f"{scenario.robot_description().name}/{scenario.arm_description().name}"
-    path = default_estimates_path(args.action, "uniform", arm)
+    path = default_estimates_path(args.action, "uniform", scenario.robot_arm())
     shipped = args.basis is None and path.exists()
     if shipped and DEFAULT_FURNITURE.get(args.action) == scenario.furniture:
         e = next((e for e in EstimateTable.load(path).estimates if e.label == label), None)
@@ -338,7 +337,7 @@ def _uniform_bad_progress(args, label: str, scenario) -> str:
                 f"expected from uniform starts: {e.bad_progress} of the shipped {e.n} uniform "
                 f"walkouts of {label} end so ({e.bad_progress / e.n:.0%}); {hint}"
             )
-    return f"common from uniform starts (25–57 % of the shipped tables' walkouts); {hint}"
+    return f"common from uniform starts; {hint}"
 
 
 def _add_estimate(sub) -> None:

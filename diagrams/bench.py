@@ -389,7 +389,7 @@ def run_bench(
     `robot` (a shipped robot's name or a description's YAML path; None is Baxter) and its
     `arm` (None: its first), with that arm's shipped estimates for selection and assembly.
     `progress`: a bar on stderr, one step per phase, naming the phase under way."""
-    on = WalkoutConfig(robot=robot or DEFAULT_ROBOT, arm=arm or "").validate()
+    on = WalkoutConfig(robot=DEFAULT_ROBOT if robot is None else robot, arm=arm or "").validate()
     scale = scale or (QUICK if quick else FULL)
     cores = os.cpu_count() or 1
     rates = {f: {"workers_1": [], "workers_all": []} for f in ("dynamic", "kinematic")}

@@ -44,7 +44,7 @@ from ccb.diagrams.station import (
     build_station,
     check_scenario,
 )
-from ccb.diagrams.walkout import connect_task, ready_start
+from ccb.diagrams.walkout import WalkoutConfig, connect_task, ready_start
 from ccb.errors import ControllerError, ModelError
 from ccb.estimates import STARTS
 from ccb.estimators import DEFAULT_READY_NOISE
@@ -206,7 +206,7 @@ def sample_ready_start(
     X_WS: RigidTransform,
     X_GF: RigidTransform,
     angles,
-    distance=(0.05, 0.07),
+    distance=WalkoutConfig.ready_distance,  # [m] the walkouts' default
     noise: float = DEFAULT_READY_NOISE,
     tries: int = 50,
 ) -> np.ndarray:

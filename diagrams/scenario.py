@@ -148,6 +148,10 @@ class Scenario:
         except ModelError as e:
             raise ScenarioError(str(e)) from None
 
+    def robot_arm(self) -> str:
+        """The arm that works as "<robot>/<arm>", as estimate tables record it."""
+        return f"{self.robot_description().name}/{self.arm_description().name}"
+
     def workspace(self) -> Workspace:
         """The arm's workspace with this scenario's work table and placement, where set."""
         w = self.arm_description().workspace

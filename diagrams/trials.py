@@ -100,7 +100,7 @@ def run_trials(
     furniture_path = [str(d) for d in furniture_dirs(furniture_path)[1:]]  # checked, typed
     base = _base_scenario(scenario, furniture, furniture_path, robot, arm)
     on = base.robot_description()
-    on_arm = f"{on.name}/{base.arm_description().name}"
+    on_arm = base.robot_arm()
     spec = load_furniture(base.furniture, base.furniture_path)
     retry = base.supervisor.retry if retry is None else retry
     if basis is not None and not isinstance(basis, CausalControlBasis):

@@ -383,6 +383,12 @@ def test_every_verb_takes_a_robot_and_refuses_an_arm_it_lacks(verb, tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("verb", VERBS)
+def test_every_verb_refuses_an_empty_robot_rather_than_taking_baxter(verb, tmp_path):
+    args = (verb, *VERBS[verb], "--robot", "", "--json", str(tmp_path / "out.json"))
+    refused(ccb(*args, timeout=120), "unknown robot ''")
+
+
 def test_plan_records_the_robot_its_plan_was_checked_for(tmp_path):
     reports = {}
     for robot, arm in (("panda", "panda"), ("baxter", "left")):
