@@ -2,7 +2,8 @@
 
 Every function builds a new :class:`matplotlib.figure.Figure` without touching pyplot's
 global state (no window, no backend switch), so it works headless and in notebooks, and
-returns it for the caller to show or save (``fig.savefig("out.png")``).
+returns it for the caller to show or save (``fig.savefig("out.png")``). The one exception,
+:func:`plot_reliability`, may draw on the caller's Axes instead, and returns the Axes.
 
 ``PAPER_TABLE_I`` and ``PAPER_TABLE_II`` are the paper's transition-probability estimates
 (Sheetz et al., Tables I and II), by composition label, for plotting beside ours.
@@ -17,6 +18,7 @@ from collections.abc import Iterable, Mapping, Sequence
 import numpy as np
 from matplotlib.figure import Figure
 
+from ccb.errors import EstimatesError
 from ccb.stats import wilson_interval
 
 #: The paper's Table I (insert): P̂(s'|s, a) per composition, dimensionless in [0, 1].
@@ -134,6 +136,49 @@ def plot_calibration(pairs: Iterable[tuple[str, float, int, int]], title: str | 
     ax.legend(fontsize="small", loc="upper left")
     ax.grid(alpha=0.3)
     return fig
+
+
+def plot_reliability(calibration: Mapping, ax=None, label: str | None = None):
+    """The reliability diagram of a :func:`ccb.conditioned.calibration` result: for each
+    non-empty bin, the observed success frequency (its mean y) against the mean predicted P̂
+    (its mean p), joined by a line, each marker's area growing with the bin's count; the
+    diagonal (perfect calibration); the legend gives `label` with the ECE and Brier score.
+    Both axes are dimensionless probabilities in [0, 1].
+
+    Draws on `ax` when given (to overlay estimators; the diagonal is drawn once per Axes,
+    gid "diagonal"), else on a new Figure's axes, and returns the Axes (``ax.figure`` is the
+    Figure). Each call adds one line (gid "reliability:<label>") and one scatter collection.
+    EstimatesError for a dict that is not a calibration result.
+    """
+    try:
+        full = [b for b in calibration["bins"] if b["n"] > 0]
+        x, y = [float(b["mean_p"]) for b in full], [float(b["mean_y"]) for b in full]
+        counts = np.array([int(b["n"]) for b in full], dtype=float)
+        ece, brier = float(calibration["ece"]), float(calibration["brier"])
+    except (KeyError, TypeError, ValueError):
+        raise EstimatesError(
+            "plot_reliability needs a ccb.conditioned.calibration result."
+        ) from None
+    if not full:
+        raise EstimatesError("plot_reliability needs at least one non-empty bin.")
+    if ax is None:
+        ax = Figure(figsize=(4.4, 4.2), layout="constrained").add_subplot()
+    if not any(line.get_gid() == "diagonal" for line in ax.get_lines()):
+        ax.plot([0, 1], [0, 1], color="k", linestyle="--", linewidth=1, label="calibrated",
+                gid="diagonal")  # fmt: skip
+    name = label or "P̂"
+    (line,) = ax.plot(x, y, linewidth=1, label=f"{name} (ECE {ece:.3f}, Brier {brier:.3f})",
+                      gid=f"reliability:{name}")  # fmt: skip
+    ax.scatter(x, y, s=15 + 285 * counts / counts.sum(), color=line.get_color(), zorder=3,
+               edgecolors="white", linewidths=0.5)  # fmt: skip
+    ax.set_xlim(0.0, 1.0)
+    ax.set_ylim(0.0, 1.05)
+    ax.set_xlabel("mean predicted P̂(s′ | s, a)  [–]")
+    ax.set_ylabel("observed success frequency  [–]")
+    ax.set_title("reliability (marker area: states per bin)", fontsize="medium")
+    ax.legend(fontsize="small", loc="upper left")
+    ax.grid(alpha=0.3)
+    return ax
 
 
 # ---- graphs, drawn without graphviz's `dot` binary ---------------------------------------

@@ -157,3 +157,25 @@ def test_a_table_caption_names_its_starts_and_time_step(insert_table):
     assert f"{insert_table.starts} starts" in caption
     assert f"dt = {insert_table.time_step:g} s" in caption
     assert caption in plots.plot_estimates(insert_table).axes[0].get_title()
+
+
+def test_plot_reliability_draws_bins_and_overlays_on_one_diagonal():
+    from ccb.conditioned import calibration
+    from ccb.errors import EstimatesError
+
+    p = [0.05, 0.15, 0.15, 0.55, 0.95, 1.0]
+    cal = calibration(p, [0, 0, 1, 1, 1, 1])
+    ax = plots.plot_reliability(cal, label="kNN")
+    assert isinstance(ax.figure, Figure)
+    (line,) = [x for x in ax.get_lines() if x.get_gid() == "reliability:kNN"]
+    assert list(line.get_xdata()) == pytest.approx([0.05, 0.15, 0.55, 0.975])  # 4 bins used
+    assert list(line.get_ydata()) == pytest.approx([0.0, 0.5, 1.0, 1.0])
+    sizes = ax.collections[0].get_sizes()
+    assert sizes[1] == sizes[3] > sizes[0]  # two states in bins 1 and 9, one in bin 0
+    assert "ECE 0.208" in ax.get_legend().get_texts()[1].get_text()  # (.05+.7+.45+.05)/6
+    again = plots.plot_reliability(calibration([0.5, 0.5], [0, 1]), ax=ax, label="global")
+    assert again is ax and len(ax.collections) == 2
+    assert [x.get_gid() for x in ax.get_lines()].count("diagonal") == 1
+    ax.figure.savefig(io.BytesIO(), format="png")  # renders under Agg
+    with pytest.raises(EstimatesError):
+        plots.plot_reliability({"bins": [{"n": 1}]})
