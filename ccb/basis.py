@@ -43,7 +43,13 @@ from typing import Any
 
 import yaml
 
-from ccb.composition import MAX_CONTROLLERS, Composition, all_compositions, permutations_of
+from ccb.composition import (
+    MAX_CONTROLLERS,
+    Chain,
+    Composition,
+    all_compositions,
+    permutations_of,
+)
 from ccb.errors import BasisError
 from ccb.io import MAX_YAML_BYTES, load_yaml, read_bounded
 
@@ -162,9 +168,14 @@ class CausalGraph:
     controllers: tuple[str, ...] = ()
     effects: tuple[str, ...] = ()
     connect: bool = False
+    escape: str | None = None  # a connect's escape controller, run alone when it stalls
 
     def __post_init__(self) -> None:
         what = f"causal graph '{_name(self.name, 'a causal graph name')}'"
+        if self.escape is not None:
+            _name(self.escape, f"the escape of {what}")
+            if not self.connect:
+                raise BasisError(f"only a connect action has an escape; {what} is not one.")
         _set(
             self,
             preconditions=_predicates(self.preconditions, f"the preconditions of {what}"),
@@ -258,6 +269,16 @@ class CausalControlBasis:
                 raise BasisError(f"{kind} '{graph.name}' names unknown controller '{name}'.")
         if len(set(graph.controllers)) != len(graph.controllers):
             raise BasisError(f"{kind} '{graph.name}' repeats a controller.")
+        if graph.escape is not None:
+            if graph.escape not in self._index["controller"]:
+                raise BasisError(
+                    f"{kind} '{graph.name}' escapes by unknown controller '{graph.escape}'."
+                )
+            if graph.escape in graph.controllers:
+                raise BasisError(
+                    f"{kind} '{graph.name}' escapes by '{graph.escape}', one of its own "
+                    "controllers."
+                )
         if len(graph.controllers) > MAX_CONTROLLERS:
             raise BasisError(
                 f"{kind} '{graph.name}' has {len(graph.controllers)} controllers; "
@@ -350,6 +371,20 @@ class CausalControlBasis:
         known = ", ".join(dict.fromkeys([*self._index["action"], *self._index["causal graph"]]))
         raise BasisError(f"unknown action {action!r}; the basis has {known or 'none'}.")
 
+    def recovery_space(self, action: str) -> tuple[Chain, ...]:
+        """The recovery chains of a connect `action` whose causal graph has an escape:
+        ``escape → c`` for each composition c of its action space, in its order (the
+        escape's move first, then the connect by c). Empty without an escape."""
+        escape = self.slot_graph(action).escape if action in self._index["action"] else None
+        if escape is None:
+            return ()
+        move = Composition((escape,))
+        return tuple(Chain((move, c)) for c in self.action_space(action))
+
+    def escape_of(self, action: str) -> str | None:
+        """The name of `action`'s escape controller (its connect graph's), or None."""
+        return self.slot_graph(action).escape
+
     # ---- drawing -----------------------------------------------------------------------------
 
     def causal_dot(self, name: str) -> str:
@@ -405,6 +440,8 @@ class CausalControlBasis:
                     "preconditions": list(g.preconditions),
                     "controllers": list(g.controllers),
                     "effects": list(g.effects),
+                    # only when set, so a basis without one keeps its hash
+                    **({} if g.escape is None else {"escape": g.escape}),
                 }
                 for g in self.causal_graphs
             },
@@ -432,7 +469,8 @@ class CausalControlBasis:
                        description: <text>, params: {<key>: <value>}}
             causal_graphs:          # G_C; optional
               <name>: {controllers: [<controller>...], preconditions: [<predicate>...],
-                       effects: [<predicate>...], connect: <bool, default false>}
+                       effects: [<predicate>...], connect: <bool, default false>,
+                       escape: <controller run alone when the connect stalls; optional>}
             temporal_graphs:        # G_T; optional
               <action>: {params: [<name>...], steps: [<step>...]}
 
@@ -613,7 +651,7 @@ def _from_data(data: Any, origin: str) -> CausalControlBasis:
         )
     for name, g in _section(top, "causal_graphs", origin).items():
         w = f"{origin}: causal_graphs.{name}"
-        _mapping(g, w, ("controllers",), ("preconditions", "effects", "connect"))
+        _mapping(g, w, ("controllers",), ("preconditions", "effects", "connect", "escape"))
         causal.append(
             CausalGraph(
                 name=name,
@@ -621,6 +659,7 @@ def _from_data(data: Any, origin: str) -> CausalControlBasis:
                 controllers=tuple(_str_list(g["controllers"], f"{w}.controllers")),
                 effects=tuple(_str_list(g.get("effects", []), f"{w}.effects")),
                 connect=_typed(g.get("connect", False), bool, f"{w}.connect", "true or false"),
+                escape=_typed(g.get("escape"), (str, type(None)), f"{w}.escape", "a name"),
             )
         )
     for action, g in _section(top, "temporal_graphs", origin).items():

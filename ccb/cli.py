@@ -395,6 +395,14 @@ def _add_estimate(sub) -> None:
         "--scenario", type=_path,
         help="scenario YAML: its composer settings, robot, arm and walkout settings",
     )  # fmt: skip
+    p.add_argument(
+        "--recovery", action="store_true",
+        help="estimate the recovery chains (the escape, then each composition) instead",
+    )  # fmt: skip
+    p.add_argument(
+        "--records", type=_path, metavar="FILE",
+        help="also write the walkouts' states and outcomes (.npz), for `ccb evaluate --train`",
+    )  # fmt: skip
     p.add_argument("--out", type=_path, help="write the table here; its checkpoint goes beside it")
     p.add_argument("--json", type=_path, help="write the summary here")
     p.add_argument("--resume", action="store_true", help="continue the checkpoint of --out")
@@ -419,7 +427,7 @@ def _run_estimate(args) -> dict:
         args.action, method=args.method, fidelity=args.fidelity, n=args.walkouts,
         seed=args.seed, steps=args.steps, starts=args.starts, ready_noise=args.ready_noise,
         time_step=args.time_step, furniture=args.furniture,
-        furniture_path=tuple(map(str, args.furniture_path or ())),
+        furniture_path=tuple(map(str, args.furniture_path or ())), recovery=args.recovery,
     )  # fmt: skip
     from ccb.diagrams.scenario import load_scenario
 
@@ -427,7 +435,7 @@ def _run_estimate(args) -> dict:
     started = time.perf_counter()
     table = run_estimate(
         request, _basis(args), scenario=scenario, workers=args.workers, scheduler=args.scheduler,
-        checkpoint=checkpoint, resume=args.resume, progress=not args.quiet,
+        checkpoint=checkpoint, resume=args.resume, progress=not args.quiet, records=args.records,
     )  # fmt: skip
     wall = time.perf_counter() - started
     if args.out:
@@ -436,6 +444,88 @@ def _run_estimate(args) -> dict:
     print(_estimate_done(args.method, sum(e.n for e in table.estimates), held, wall), end="")
     print(f"; table: {args.out}" if args.out else "")
     return {**table.summary_dict(), "wall_s": wall}
+
+
+def _add_evaluate(sub) -> None:
+    from ccb.diagrams.evaluate import DEFAULT_PAIRS, DEFAULT_SWITCHES, MAX_SWITCHES
+    from ccb.estimates import FIDELITIES, STARTS
+    from ccb.estimators import DEFAULT_READY_NOISE, MAX_STEPS, MAX_WALKOUTS, MAX_WORKERS
+
+    p = sub.add_parser(
+        "evaluate", help="judge the selectors (global, conditioned, oracle, recovery) on pairs"
+    )
+    p.add_argument("action", help="a connect action of the basis (insert, screw)")
+    _add_basis(p)
+    p.add_argument(
+        "--walkouts", type=_integer(1, MAX_WALKOUTS), default=DEFAULT_PAIRS,
+        help="test pairs (s, s'); every entry runs from each",
+    )  # fmt: skip
+    p.add_argument(
+        "--fidelity", choices=FIDELITIES, default="dynamic", help="the walkouts' simulation"
+    )
+    p.add_argument(
+        "--seed",
+        type=_seed(),
+        default=1,
+        help="pair k draws from (seed, k), disjoint from training",
+    )
+    p.add_argument(
+        "--starts", choices=STARTS, default="uniform", help="the paper's (uniform) or execution's"
+    )
+    p.add_argument(
+        "--ready-noise", type=_number(0.0, math.pi), default=DEFAULT_READY_NOISE,
+        help="[rad] per joint, for ready starts",
+    )  # fmt: skip
+    p.add_argument(
+        "--steps", type=_integer(1, MAX_STEPS), default=300, help="T: updates per walkout"
+    )
+    p.add_argument(
+        "--time-step", type=_number(1e-6, 1.0), help="[s] the walkout plant step (default 0.05)"
+    )
+    p.add_argument(
+        "--train", type=_path, action="append", metavar="FILE",
+        help="training records (`ccb estimate --records`; repeatable; default: the shipped ones)",
+    )  # fmt: skip
+    p.add_argument(
+        "--switches", type=_integer(0, MAX_SWITCHES), default=DEFAULT_SWITCHES,
+        help="K: the recovery's re-selections after a stall, at most",
+    )  # fmt: skip
+    p.add_argument(
+        "--workers", type=_integer(1, MAX_WORKERS), help="local processes (default: all cores)"
+    )
+    p.add_argument("--scheduler", metavar="ADDR", help="a Dask scheduler, tcp://HOST:PORT")
+    p.add_argument(
+        "--furniture", help=f"{PIECE} (default: swivel_chair for insert, table for screw)"
+    )
+    _add_furniture_path(p)
+    _add_robot(p)
+    p.add_argument(
+        "--scenario", type=_path, help="scenario YAML: its composer, robot and walkout settings"
+    )
+    p.add_argument("--json", type=_path, required=True, help="write the report here")
+    p.add_argument("--resume", action="store_true", help="continue the checkpoint beside --json")
+    p.set_defaults(run=_run_evaluate)
+
+
+def _run_evaluate(args) -> dict:
+    from ccb.diagrams.evaluate import EvaluateRequest, format_report, run_evaluate
+    from ccb.diagrams.scenario import load_scenario
+    from ccb.estimators import checkpoint_path
+
+    request = EvaluateRequest(
+        args.action, n=args.walkouts, fidelity=args.fidelity, seed=args.seed, steps=args.steps,
+        starts=args.starts,
+        ready_noise=args.ready_noise, time_step=args.time_step, furniture=args.furniture,
+        furniture_path=tuple(map(str, args.furniture_path or ())),
+        train=tuple(map(str, args.train or ())), switches=args.switches,
+    )  # fmt: skip
+    scenario = load_scenario(args.scenario, robot=args.robot, arm=args.arm)
+    report = run_evaluate(
+        request, _basis(args), scenario=scenario, workers=args.workers, scheduler=args.scheduler,
+        checkpoint=checkpoint_path(args.json), resume=args.resume, progress=not args.quiet,
+    )  # fmt: skip
+    print(format_report(report), end="")
+    return report
 
 
 def _estimate_done(method: str, total: int, held: int, wall: float) -> str:
@@ -668,6 +758,9 @@ def _check_files(args) -> None:
         checkpoint = checkpoint_path(args.out)
         outputs |= {"--out": args.out, "the checkpoint": checkpoint}
         outputs["the checkpoint's lock"] = lock_path(checkpoint)
+    if args.verb == "evaluate":  # its checkpoint goes beside its report
+        checkpoint = checkpoint_path(args.json)
+        outputs |= {"the checkpoint": checkpoint, "the checkpoint's lock": lock_path(checkpoint)}
     if args.verb == "assemble":
         if args.json is None:
             args.json = _assemble_json(args.resume)
@@ -676,8 +769,10 @@ def _check_files(args) -> None:
         trials = _trials_path(args)
         outputs |= {"the trials file": trials, "the trials file's lock": lock_path(trials)}
     outputs |= {"--json": getattr(args, "json", None), "--record": getattr(args, "record", None)}
+    outputs["--records"] = getattr(args, "records", None)
     outputs["--domain-out"] = getattr(args, "domain_out", None)
     inputs = {f"--estimates {p}": p for p in getattr(args, "estimates", [])}
+    inputs |= {f"--train {p}": p for p in getattr(args, "train", None) or []}
     for flag in ("scenario", "goal_scene", "basis"):
         inputs[f"--{flag.replace('_', '-')}"] = getattr(args, flag, None)
     robot = getattr(args, "robot", None)  # a description's file, not a shipped robot's name
@@ -703,6 +798,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_station(sub)
     _add_compose(sub)
     _add_estimate(sub)
+    _add_evaluate(sub)
     _add_plan(sub)
     _add_assemble(sub)
     _add_bench(sub)

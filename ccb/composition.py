@@ -5,6 +5,11 @@ nullspace. A :class:`Composition` stores the priority list, highest first
 (``("rot", "pos")``), and prints the paper's label, lowest first (``"pos ◁ rot"``).
 The two orders are kept apart everywhere: ``priority`` and iteration are highest first,
 ``label`` and ``str()`` are the paper's notation.
+
+A :class:`Chain` runs compositions one after another, ``"escape → rot ◁ pos"``: each stage
+runs until it ends, and the chain goes on to the next while the connect is not made (a
+recovery chain: the action's escape move, then a connect). A chain is an entry of an
+action's space like a composition, estimated by the same walkouts (`parse_entry`).
 """
 
 from __future__ import annotations
@@ -21,6 +26,9 @@ MAX_CONTROLLERS = 4
 
 SEPARATOR = " ◁ "
 _SPLIT = re.compile(r"◁|<\|")
+CHAIN_SEPARATOR = " → "
+_CHAIN_SPLIT = re.compile(r"→|->")
+MAX_STAGES = 8  # the most stages one chain may hold
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,6 +94,69 @@ class Composition:
 
     def __str__(self) -> str:
         return self.label
+
+
+@dataclass(frozen=True, slots=True)
+class Chain:
+    """Compositions run in turn, ``stages`` first to last (at least two)."""
+
+    stages: tuple[Composition, ...]
+
+    def __post_init__(self) -> None:
+        stages = self.stages
+        if isinstance(stages, str) or not isinstance(stages, Iterable):
+            raise ControllerError(f"a Chain takes a tuple of Compositions, not {stages!r}.")
+        stages = tuple(stages)
+        if not all(isinstance(c, Composition) for c in stages):
+            raise ControllerError("a chain's stages must be Compositions.")
+        if not 2 <= len(stages) <= MAX_STAGES:
+            raise ControllerError(f"a chain has 2 to {MAX_STAGES} stages, not {len(stages)}.")
+        object.__setattr__(self, "stages", stages)
+
+    @classmethod
+    def parse(cls, text: str | Chain) -> Chain:
+        """Read a label, ``"escape → rot ◁ pos"`` (or with ``->``)."""
+        if isinstance(text, Chain):
+            return text
+        if not isinstance(text, str):
+            raise ControllerError(f"a chain is a label, not {type(text).__name__}.")
+        return cls(tuple(Composition.parse(part) for part in _CHAIN_SPLIT.split(text)))
+
+    @property
+    def label(self) -> str:
+        """The stages' labels, first to last: ``"escape → rot ◁ pos"``."""
+        return CHAIN_SEPARATOR.join(c.label for c in self.stages)
+
+    @property
+    def priority(self) -> tuple[str, ...]:
+        """The stages' labels in order: what an estimate of the chain records."""
+        return tuple(c.label for c in self.stages)
+
+    @property
+    def controllers(self) -> frozenset[str]:
+        """Every controller of every stage."""
+        return frozenset().union(*(c.controllers for c in self.stages))
+
+    def __str__(self) -> str:
+        return self.label
+
+
+def parse_entry(text: str | Sequence[str] | Composition | Chain) -> Composition | Chain:
+    """An action-space entry from its label: a chain if it has ``→`` (or ``->``), else a
+    composition (`Composition.parse`)."""
+    if isinstance(text, Composition | Chain):
+        return text
+    if isinstance(text, str) and _CHAIN_SPLIT.search(text):
+        return Chain.parse(text)
+    return Composition.parse(text)
+
+
+def entry_of(label: str, priority: Sequence[str]) -> Composition | Chain:
+    """The entry an estimate records as (label, priority): a chain's priority is its stages'
+    labels, a composition's its controller names, highest first."""
+    if isinstance(label, str) and _CHAIN_SPLIT.search(label):
+        return Chain(tuple(Composition.parse(stage) for stage in priority))
+    return Composition(tuple(priority))
 
 
 def permutations_of(names: Iterable[str]) -> list[Composition]:

@@ -25,7 +25,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -222,6 +222,10 @@ class GoalRequest:
     q_lo: np.ndarray  # [rad]
     q_hi: np.ndarray  # [rad]
     q_goal: np.ndarray | None = None  # [rad]
+    # The arm's inverse kinematics, (X_WF 4x4 of the held site, q_seed [rad]) -> q [rad] or
+    # None, from whoever knows the arm (a walkout, the supervisor): for goals that are arm
+    # configurations of a site pose (`ReadyController`). None: no such goal can be made.
+    ik: Callable[[np.ndarray, np.ndarray], np.ndarray | None] | None = None
 
     def __post_init__(self):
         """Each array as float, or a ControllerError: the site a FrameGoal, the arm's
@@ -229,6 +233,8 @@ class GoalRequest:
         if not isinstance(self.site, FrameGoal):
             raise ControllerError(f"a goal request's site is a FrameGoal, not {self.site!r}")
         n = None
+        if self.ik is not None and not callable(self.ik):
+            raise ControllerError(f"a goal request's ik is a function, not {self.ik!r}")
         for name in ("q_start", "q_lo", "q_hi", "q_goal"):
             value = getattr(self, name)
             if value is None and name == "q_goal":
@@ -507,6 +513,36 @@ class JointController(Controller):
     kernel: ClassVar[int] = task_kernel.JOINT
 
 
+@dataclass(frozen=True)
+class ReadyController(JointController):
+    """φ_ready = ½‖q − q_ready‖²: backs the arm off to its action's ready configuration [rad].
+
+    The escape of a connect that stalls (bad progress) in a local minimum or at a joint
+    limit: q_ready puts the held site `distance` [m] above its goal along the goal's z axis
+    (where the temporal graph's `move ready` puts it before composing), by the arm's IK
+    seeded at the arm's angles when the escape starts (`GoalRequest.ik`), so the move is
+    short and stays on the arm's IK branch. From there the connect is retried. Its step is
+    the joint controller's: a straight line in joint space, the largest joint step capped.
+    """
+
+    tolerance: float = 0.01  # [rad] on the largest joint error
+    distance: float = 0.05  # [m] the held site above its goal
+    kind: ClassVar[str] = "ready"
+    positive: ClassVar[tuple[str, ...]] = ("distance",)
+
+    def goal(self, request: GoalRequest) -> np.ndarray:
+        """q_ready [rad]: IK of the site's goal pose raised by `distance` along its z axis,
+        seeded at `request.q_start`. ControllerError without an IK or when it finds none."""
+        if request.ik is None:
+            raise ControllerError("a ready goal needs the arm's IK in its goal request")
+        X = np.array(request.site.X_WG, dtype=float)
+        X[:3, 3] += self.distance * X[:3, 2]  # along the goal's own z axis
+        q = request.ik(X, request.q_start)
+        if q is None:
+            raise ControllerError("no IK solution reaches the ready pose above the goal")
+        return np.clip(np.asarray(q, dtype=float), request.q_lo, request.q_hi)
+
+
 CONTROLLER_KINDS: dict[str, type[Controller]] = {}
 
 
@@ -524,6 +560,7 @@ for _cls in (
     RotationController,
     ScrewController,
     JointController,
+    ReadyController,
 ):
     register_controller(_cls)
 

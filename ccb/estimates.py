@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ccb import __version__
-from ccb.composition import Composition
+from ccb.composition import Chain, Composition, entry_of, parse_entry
 from ccb.errors import CcbError, EstimatesError
 from ccb.io import atomic_write_text, read_bounded
 from ccb.stats import Outcome, eq1_score, mean_interval, wilson_interval
@@ -45,6 +45,9 @@ STARTS = ("uniform", "ready")  # walkouts' start distributions: the paper's, exe
 MAX_TABLE_BYTES = 16 << 20  # [bytes] a table is a few KB
 ROBOT = "baxter/right"  # the robot and arm the walkouts ran on; tables before it were all this
 _PHI = ("phi_start", "phi_end")
+_STATE = ("q_start", "q_goal")
+PAIRED = "paired"  # the seed label of paired walkouts: every entry's walkout i from one state
+RECOVERY = "recovery"  # the label of the recovery selector's walkouts (`ccb evaluate`)
 
 
 def walkout_seed(seed: int, composition_label: str, index: int) -> int:
@@ -61,9 +64,12 @@ def walkout_seed(seed: int, composition_label: str, index: int) -> int:
 
 @dataclass(frozen=True)
 class WalkoutResult:
-    """One walkout: its composition, index and seed, how it ended, φ_a at start and at the
-    end (dimensionless composed potential), controller updates used, wall time [s], and the
-    error text when it ``failed``."""
+    """One walkout: its composition (or chain), index and seed, how it ended, φ_a at start
+    and at the end (dimensionless composed potential), controller updates used, wall time
+    [s], the error text when it ``failed``, the arm's angles at the start and at the goal,
+    q and q' [rad] (the state it ran from: what a conditioned estimate learns from; None
+    when not recorded, as in files written before them), and for a chain the labels of
+    the stages that ran."""
 
     composition_label: str
     index: int
@@ -74,8 +80,24 @@ class WalkoutResult:
     updates: int
     seconds: float
     error: str | None = None
+    q_start: tuple[float, ...] | None = None
+    q_goal: tuple[float, ...] | None = None
+    stages: tuple[str, ...] | None = None  # a chain's stages that ran, in order
 
     def __post_init__(self) -> None:
+        if self.stages is not None:
+            if not all(isinstance(x, str) for x in self.stages) or isinstance(self.stages, str):
+                raise EstimatesError("walkout 'stages' must be a list of stage labels.")
+            object.__setattr__(self, "stages", tuple(self.stages))
+        for key in _STATE:
+            if (q := getattr(self, key)) is not None:
+                try:
+                    q = tuple(float(x) for x in q)
+                except (TypeError, ValueError):
+                    raise EstimatesError(f"walkout '{key}' must be joint angles [rad].") from None
+                if not q or not all(map(math.isfinite, q)):
+                    raise EstimatesError(f"walkout '{key}' must be finite joint angles [rad].")
+                object.__setattr__(self, key, q)
         try:
             object.__setattr__(self, "outcome", Outcome(self.outcome))
         except ValueError:
@@ -101,6 +123,11 @@ class WalkoutResult:
         d["outcome"] = self.outcome.value
         for key in _PHI:
             d[key] = d[key] if d[key] is not None and math.isfinite(d[key]) else None
+        for key in (*_STATE, "stages"):
+            if d[key] is None:
+                del d[key]
+            else:
+                d[key] = list(d[key])
         return d
 
     @classmethod
@@ -108,7 +135,15 @@ class WalkoutResult:
         """Inverse of :meth:`to_dict`; EstimatesError on missing, unknown or mistyped keys, and
         on values no walkout has: a negative φ, update count or time, or an error text on a
         walkout that did not fail."""
-        _keys(data, "a walkout result", [f.name for f in fields(cls)], optional=("error",))
+        _keys(
+            data,
+            "a walkout result",
+            [f.name for f in fields(cls)],
+            optional=("error", *_STATE, "stages"),
+        )
+        for key in (*_STATE, "stages"):
+            if key in data and not isinstance(data[key], list):
+                raise EstimatesError(f"walkout '{key}' must be a list.")
         for key in ("index", "seed", "updates"):
             _int(data[key], f"walkout '{key}'")
         for key in ("composition_label", "outcome"):
@@ -152,9 +187,9 @@ class Estimate:
         _check_estimate(self)
 
     @property
-    def composition(self) -> Composition:
-        """The composition this estimate is of, rebuilt from ``priority``."""
-        return Composition(self.priority)
+    def composition(self) -> Composition | Chain:
+        """The entry this estimate is of (a composition, or a chain), from ``priority``."""
+        return entry_of(self.label, self.priority)
 
     @property
     def met_fraction(self) -> float:
@@ -163,8 +198,8 @@ class Estimate:
 
     @classmethod
     def from_results(cls, composition: Composition | str, results: Iterable[WalkoutResult]):
-        """Aggregate the walkouts of ``composition`` (each index once)."""
-        comp, results = Composition.parse(composition), tuple(results)
+        """Aggregate the walkouts of ``composition`` (or a chain; each index once)."""
+        comp, results = parse_entry(composition), tuple(results)
         if not results:
             raise EstimatesError(f"no walkouts to estimate '{comp.label}' from.")
         for r in results:
@@ -203,7 +238,7 @@ class Estimate:
 
 def _check_estimate(e: Estimate) -> None:
     try:
-        label = Composition(e.priority).label
+        label = entry_of(e.label, e.priority).label
     except CcbError as err:
         raise EstimatesError(f"estimate '{e.label}' has a bad priority: {err}") from None
     if label != e.label:
@@ -334,7 +369,8 @@ class EstimateTable:
         """Group ``results`` by composition over ``basis.action_space(action)``; every
         composition needs walkouts, and a walkout of any other composition is refused.
         `robot` is ``"<robot>/<arm>"``, the arm the walkouts ran on."""
-        space = {c.label: c for c in basis.action_space(action)}
+        results = tuple(results)
+        space = {c.label: c for c in _space(basis, action, results)}
         groups: dict[str, list[WalkoutResult]] = {label: [] for label in space}
         for r in results:
             if r.composition_label not in groups:
@@ -517,8 +553,8 @@ def _check_space(table: EstimateTable, basis: CausalControlBasis, path) -> None:
             f"estimates file {path} is for '{table.action}', which is not a connect action of "
             f"the basis ({known})."
         )
-    want = {c.label for c in basis.action_space(table.action)}
     have = {e.label for e in table.estimates}
+    want = {c.label for c in _space(basis, table.action, table.estimates)}
     if extra := sorted(have - want):
         raise EstimatesError(
             f"estimates file {path} holds '{extra[0]}', which is not a composition of "
@@ -526,6 +562,14 @@ def _check_space(table: EstimateTable, basis: CausalControlBasis, path) -> None:
         )
     if missing := sorted(want - have):
         raise EstimatesError(f"estimates file {path} lacks '{missing[0]}' of '{table.action}'.")
+
+
+def _space(basis: CausalControlBasis, action: str, entries) -> tuple:
+    """The space a table's entries are of: the action's recovery chains when the first is
+    a chain (a table of ``ccb estimate --recovery``), else its compositions."""
+    first = next(iter(entries), None)
+    label = getattr(first, "composition_label", None) or getattr(first, "label", "")
+    return basis.recovery_space(action) if "→" in label else basis.action_space(action)
 
 
 def _keys(data: Any, what: str, required: Iterable[str], optional: Iterable[str] = ()) -> None:

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 from ccb import __version__
 from ccb.checks import is_integer, is_real
 from ccb.errors import EstimatesError
-from ccb.estimates import METHODS, WalkoutResult, walkout_from_record, walkout_seed
+from ccb.estimates import METHODS, PAIRED, WalkoutResult, walkout_from_record, walkout_seed
 from ccb.io import RunLog, read_records
 from ccb.stats import Outcome
 
@@ -65,6 +65,8 @@ class EstimateRequest:
     `time_step` [s]: the dynamic walkout plant's step (None: `WalkoutConfig`'s; it must
     divide the controller period; the table records it). `furniture` names a piece on
     `furniture_path` (`ccb.models.furniture.furniture_dirs`; None: `DEFAULT_FURNITURE`).
+    `recovery`: estimate the action's recovery chains (`basis.recovery_space`: its escape,
+    then each composition) instead of its compositions; walkout method only.
     `validate` checks every field before anything is built.
     """
 
@@ -80,6 +82,7 @@ class EstimateRequest:
     furniture: str | None = None
     furniture_path: tuple[str, ...] = ()
     start: Any = None  # online only: (q_start [rad], q_goal [rad], X_WT)
+    recovery: bool = False  # walk out the action's recovery chains, not its compositions
 
     @property
     def per_composition(self) -> int:
@@ -97,11 +100,18 @@ class EstimateRequest:
                 "the online method runs one walkout per composition (it is deterministic "
                 f"from its one start), not {self.n!r}."
             )
-        return check_request(
+        space = check_request(
             basis, self.action, method=self.method, n=self.per_composition, steps=self.steps,
             seed=self.seed, workers=workers, time_step=self.time_step,
             ready_noise=self.ready_noise,
         )  # fmt: skip
+        if not isinstance(self.recovery, bool):
+            raise EstimatesError(f"recovery must be True or False, not {self.recovery!r}.")
+        if not self.recovery:
+            return space
+        if self.method != "walkout":
+            raise EstimatesError("recovery chains are estimated by walkouts (method walkout).")
+        return recovery_space(basis, self.action)
 
 
 def _integer(value: Any) -> int | None:
@@ -171,6 +181,15 @@ def check_request(
         known = ", ".join(basis.connect_actions) or "none"
         raise EstimatesError(f"unknown connect action {action!r}; the basis has {known}.")
     return basis.action_space(action)
+
+
+def recovery_space(basis: CausalControlBasis, action: str):
+    """`basis.recovery_space(action)`, or EstimatesError when the action has no escape."""
+    if not (chains := basis.recovery_space(action)):
+        raise EstimatesError(
+            f"'{action}' has no recovery chains: its causal graph names no escape controller."
+        )
+    return chains
 
 
 def default_furniture(action: str, furniture: str | None = None) -> str:
@@ -259,7 +278,9 @@ def open_checkpoint(
         steps = (header.get("config") or {}).get("steps")
         if r.composition_label not in labels or not 0 <= r.index < header["n"]:
             problem = f"walkout {r.index} of '{r.composition_label}' is not one of this run's"
-        elif r.seed != walkout_seed(header["seed"], *key):
+        elif r.seed != walkout_seed(
+            header["seed"], PAIRED if header.get("paired") else r.composition_label, r.index
+        ):
             problem = f"walkout {r.index} of '{r.composition_label}' has another run's seed"
         elif key in seen:
             problem = f"walkout {r.index} of '{r.composition_label}' appears twice"

@@ -56,9 +56,9 @@ from tqdm import tqdm
 
 from ccb import malloc
 from ccb.basis import CausalControlBasis, default_basis
-from ccb.composition import Composition
+from ccb.composition import Composition, parse_entry
 from ccb.errors import CcbError, EstimatesError, ExecutionError
-from ccb.estimates import EstimateTable, WalkoutResult, walkout_seed
+from ccb.estimates import RECOVERY, EstimateTable, WalkoutResult, walkout_seed
 from ccb.estimators import (
     MAX_WALKOUTS,
     MAX_WORKERS,
@@ -121,17 +121,26 @@ def run_chunk(
     seed: int,
     items: Sequence[tuple[str, int]],
     start: Start | None = None,
+    paired: bool = False,
+    policy=None,
 ) -> list[WalkoutResult]:
-    """Run the (composition label, index) ``items`` on this process's cached worker. A
-    walkout's numerical faults (`is_walkout_fault`) are ``failed`` results; anything else
-    (a bug: ZeroDivisionError, TypeError, ...) raises, as building the worker may."""
+    """Run the (entry label, index) ``items`` on this process's cached worker, ``paired``
+    (every entry's walkout i from one start) or not; the label `RECOVERY` runs `policy`'s
+    recovery selector (`WalkoutWorker.run_recovery`). A walkout's numerical faults
+    (`is_walkout_fault`) are ``failed`` results; anything else (a bug: ZeroDivisionError,
+    TypeError, ...) raises, as building the worker may."""
     worker = cached_worker(config, basis_yaml)
     if start is not None:
         q_start, q_goal, X_WT = start
         start = (np.asarray(q_start), np.asarray(q_goal), RigidTransform(np.asarray(X_WT)))
     if method == "pointwise":
         return [_pointwise(worker, label, index, seed) for label, index in items]
-    return [worker.run(label, index, seed, start) for label, index in items]
+    return [
+        worker.run_recovery(index, seed, policy)
+        if label == RECOVERY
+        else worker.run(label, index, seed, start, paired=paired)
+        for label, index in items
+    ]
 
 
 def _pointwise(worker: WalkoutWorker, label: str, index: int, seed: int) -> WalkoutResult:
@@ -168,8 +177,15 @@ def run_walkouts(
     progress: bool = True,
     basis: CausalControlBasis | None = None,
     start: Start | None = None,
+    paired: bool = False,
+    policy=None,
 ) -> list[WalkoutResult]:
-    """``n`` walkouts of each composition, sorted by (composition order, index).
+    """``n`` walkouts of each composition (or chain), sorted by (entry order, index).
+
+    ``paired``: walkout i of every entry starts from the same (s, s'), drawn from i alone,
+    so entries compare pair by pair (``ccb evaluate``). ``policy`` (with `paired`) adds
+    the label `RECOVERY` to the entries: its walkout i runs the policy's recovery selector
+    from pair i; the checkpoint header records the policy's ``fingerprint``.
 
     ``method="pointwise"`` runs the paper's point-wise estimate instead: one controller update
     per sampled state, recorded as a ``partial`` result with φ(s) = 1, φ(s_T) = 1 − p and
@@ -195,7 +211,9 @@ def run_walkouts(
         _check_client(client)
     if start is not None and method != "walkout":
         raise EstimatesError("a start state is only for walkouts (the online method).")
-    labels = [Composition.parse(c).label for c in compositions]
+    labels = [c if c == RECOVERY else parse_entry(c).label for c in compositions]
+    if (RECOVERY in labels) != (policy is not None) or (policy is not None and not paired):
+        raise EstimatesError("the recovery selector runs with a policy, on paired walkouts.")
     if not labels or len(set(labels)) != len(labels):
         raise EstimatesError(f"need distinct compositions to run, got {labels}.")
     start = _plain_start(start, config.robot.arm(config.arm).num_joints)
@@ -209,12 +227,17 @@ def run_walkouts(
             basis_hash=(basis or default_basis()).hash, method=method, seed=seed, n=n,
             compositions=labels, config=config_record(config), start=start,
         )  # fmt: skip
+        if paired:  # absent otherwise: a checkpoint of before keeps its header
+            header["paired"] = True
+        if policy is not None:
+            header["policy"] = policy.fingerprint()
         log, kept = open_checkpoint(checkpoint, header, resume)
         done = {(r.composition_label, r.index): r for r in kept}
     todo = [item for item in items if item not in done]
 
     try:
-        chunks = _execute(config, basis_yaml, method, seed, todo, start, workers, client, scheduler)
+        extra = (start, paired, policy)
+        chunks = _execute(config, basis_yaml, method, seed, todo, extra, workers, client, scheduler)
         bar = tqdm(
             total=len(items), initial=len(done), disable=not progress,
             unit="update" if method == "pointwise" else "walkout",
@@ -277,20 +300,20 @@ def _chunks(items: list, slots: int) -> list[list]:
     return [items[i : i + size] for i in range(0, len(items), size)]
 
 
-def _execute(config, basis_yaml, method, seed, todo, start, workers, client, scheduler):
+def _execute(config, basis_yaml, method, seed, todo, extra, workers, client, scheduler):
     """Yield the result lists of the chunks of ``todo``, as they finish."""
     if not todo:
         return
     args = (config, basis_yaml, method, seed)
     if client is not None:
-        yield from _on_dask(client, args, todo, start)
+        yield from _on_dask(client, args, todo, extra)
     elif scheduler is not None:
-        yield from _on_scheduler(scheduler, args, todo, start)
+        yield from _on_scheduler(scheduler, args, todo, extra)
     elif (workers := workers or os.cpu_count() or 1) == 1:
         for chunk in _chunks(todo, 1):
-            yield _serial(run_chunk, *args, chunk, start)
+            yield _serial(run_chunk, *args, chunk, *extra)
     else:
-        yield from _on_pool(workers, args, todo, start)
+        yield from _on_pool(workers, args, todo, extra)
 
 
 def _pool_context():
@@ -380,7 +403,7 @@ def shutdown_pools() -> None:
         _pools.popitem()[1].shutdown(cancel_futures=True)
 
 
-def _on_pool(workers: int, args, todo, start) -> Iterator[list[WalkoutResult]]:
+def _on_pool(workers: int, args, todo, extra) -> Iterator[list[WalkoutResult]]:
     if getattr(multiprocessing.current_process(), "_inheriting", False):
         # A worker process still starting, importing an unguarded main script that starts
         # walkouts: end it quietly (multiprocessing would print a traceback per worker); its
@@ -389,7 +412,7 @@ def _on_pool(workers: int, args, todo, start) -> Iterator[list[WalkoutResult]]:
     chunks = _chunks(todo, workers)
     pool = _pool(workers)
     try:
-        pending = {pool.submit(run_chunk, *args, chunk, start) for chunk in chunks}
+        pending = {pool.submit(run_chunk, *args, chunk, *extra) for chunk in chunks}
         while pending:
             finished, pending = wait(pending, return_when=FIRST_COMPLETED)
             for future in finished:
@@ -478,7 +501,7 @@ def _result(future) -> list[WalkoutResult]:
         raise ExecutionError(f"a walkout worker failed{_where(e)}: {type(e).__name__}: {e}") from e
 
 
-def _on_scheduler(address: str, args, todo, start) -> Iterator[list[WalkoutResult]]:
+def _on_scheduler(address: str, args, todo, extra) -> Iterator[list[WalkoutResult]]:
     distributed = _distributed()
     try:
         scheme, location = distributed.comm.parse_address(address)
@@ -497,7 +520,7 @@ def _on_scheduler(address: str, args, todo, start) -> Iterator[list[WalkoutResul
             f"({type(e).__name__})."
         ) from None
     try:
-        yield from _on_dask(client, args, todo, start)
+        yield from _on_dask(client, args, todo, extra)
     except OSError as e:  # the scheduler went away: distributed's CommClosedError, timeouts
         raise ExecutionError(
             f"lost the Dask scheduler at {address!r} ({type(e).__name__}); the walkouts "
@@ -507,7 +530,7 @@ def _on_scheduler(address: str, args, todo, start) -> Iterator[list[WalkoutResul
         client.close()
 
 
-def _on_dask(client, args, todo, start) -> Iterator[list[WalkoutResult]]:
+def _on_dask(client, args, todo, extra) -> Iterator[list[WalkoutResult]]:
     distributed = _distributed()
     try:  # a cluster with no workers would hold the chunks forever
         client.wait_for_workers(1, timeout=CONNECT_TIMEOUT)
@@ -518,7 +541,7 @@ def _on_dask(client, args, todo, start) -> Iterator[list[WalkoutResult]]:
         ) from None
     slots = max(1, sum(client.nthreads().values()))
     futures = [
-        client.submit(run_chunk, *args, chunk, start, pure=False) for chunk in _chunks(todo, slots)
+        client.submit(run_chunk, *args, chunk, *extra, pure=False) for chunk in _chunks(todo, slots)
     ]
     try:  # this client's loop: as_completed would otherwise want a default client
         for future in distributed.as_completed(futures, loop=client.loop):
@@ -552,7 +575,9 @@ def _distributed():
 # ---- the estimators -----------------------------------------------------------------------
 
 
-RUN_OPTIONS = ("workers", "client", "scheduler", "checkpoint", "resume", "progress", "scenario")
+RUN_OPTIONS = (
+    "workers", "client", "scheduler", "checkpoint", "resume", "progress", "scenario", "records",
+)  # fmt: skip
 
 
 def estimate(basis: CausalControlBasis | None, action: str, **options) -> EstimateTable:
@@ -578,9 +603,12 @@ def run_estimate(
     resume: bool = False,
     progress: bool = True,
     scenario: Scenario | None = None,
+    records: Path | None = None,
 ) -> EstimateTable:
     """The estimate table `request` asks for (see `EstimateRequest`), from the walkouts of
     `run_walkouts` with its executors and checkpoints. ``basis`` None is the default basis.
+    `records` (a path): also write the walkouts' training records there, each one's state
+    and outcome (`ccb.conditioned.Records`, what ``ccb evaluate --train`` learns from).
     The walkouts run as `scenario` executes (`WalkoutConfig.from_scenario`: its composer
     settings, robot, arm and walkout settings; None: the defaults); the request's furniture path,
     else the scenario's, finds the piece. The workers receive its spec, not its name."""
@@ -603,6 +631,8 @@ def run_estimate(
     ).validate()  # fmt: skip
     connect_task(spec, r.action, config.part or None)  # fail early
     method, start = r.method, r.start
+    if records is not None and method != "walkout":
+        raise EstimatesError("training records come from walkouts (method walkout).")
     if method == "pointwise":
         config = replace(config, fidelity="kinematic", steps=1)
     basis_yaml = None if basis.hash == default_basis().hash else basis.to_yaml()
@@ -614,9 +644,27 @@ def run_estimate(
         resume=resume, progress=progress, basis=basis, start=start,
     )  # fmt: skip
     starts = r.starts
+    if records is not None:
+        _save_records(records, results, config, basis, seed, method)
     return EstimateTable.from_results(
         basis, r.action, results, method=method, fidelity=config.fidelity, steps=config.steps,
         seed=seed, starts=starts if starts == "uniform" else f"{starts} ±{ready_noise:g} rad",
         time_step=config.time_step if config.fidelity == "dynamic" else None,
         robot=config.robot_arm,
     )  # fmt: skip
+
+
+def _save_records(path, results, config: WalkoutConfig, basis, seed: int, method: str) -> None:
+    """Write the walkouts' training records (`run_estimate`'s `records`) atomically."""
+    from ccb.systems.kinematics import ArmKinematics
+
+    from .evaluate import records_from_results
+
+    kin = ArmKinematics(config.robot, config.arm)
+    meta = {
+        "action": config.action, "seed": seed, "robot": config.robot_arm,
+        "basis_hash": basis.hash, "fidelity": config.fidelity, "steps": config.steps,
+        "starts": config.starts, "time_step": config.time_step, "paired": False,
+        "furniture": config.furniture.name,
+    }  # fmt: skip
+    records_from_results(results, kin.q_lo, kin.q_hi, meta).save(path)

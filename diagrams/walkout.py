@@ -77,7 +77,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus
 
 from ccb.checks import is_finite, is_real
 from ccb.composer import CompiledUpdate, Composer, Progress
-from ccb.composition import Composition
+from ccb.composition import Chain, Composition, parse_entry
 from ccb.controllers import (
     Controller,
     FrameGoal,
@@ -88,7 +88,7 @@ from ccb.controllers import (
     goals_for,
 )
 from ccb.errors import CcbError, ControllerError, ModelError
-from ccb.estimates import FIDELITIES, STARTS, WalkoutResult, walkout_seed
+from ccb.estimates import FIDELITIES, PAIRED, RECOVERY, STARTS, WalkoutResult, walkout_seed
 from ccb.estimators import DEFAULT_READY_NOISE, non_negative_int
 from ccb.models.furniture import (
     FurnitureSpec,
@@ -368,12 +368,17 @@ class WalkoutDiagram(Diagram):
 
     def set_goals(self, context, goals: dict) -> None:
         """Fix each controller's `goal_<name>` input in `context` from `goals` (name -> a
-        FrameGoal, or a joint angle [rad] as a float)."""
+        FrameGoal, or joint angles [rad]: a float, or a vector for a controller of every joint)."""
         if missing := [name for name in self.goal_names if name not in goals]:
             raise ControllerError(f"no goal for controller {missing[0]!r}")
         for name in self.goal_names:
             goal = goals[name]
-            value = [float(goal)] if is_real(goal) else AbstractValue.Make(goal)
+            if is_real(goal):
+                value = [float(goal)]
+            elif isinstance(goal, np.ndarray):
+                value = np.asarray(goal, dtype=float)
+            else:
+                value = AbstractValue.Make(goal)
             self.GetInputPort(f"goal_{name}").FixValue(context, value)
 
     def set_target_pose(self, plant_context, X_WT: RigidTransform) -> None:
@@ -401,6 +406,24 @@ class WalkoutDiagram(Diagram):
 
 
 LIMIT_SLACK = 1e-6  # [rad] a given start may lie this far outside a joint limit
+
+
+def _in_turn(stages):
+    """`run_stages`'s next_stage for a fixed chain: its stages in order."""
+    return lambda q, trace: stages[len(trace)] if len(trace) < len(stages) else None
+
+
+def _outcome(progress: Progress) -> Outcome:
+    if progress.met:
+        return Outcome.MET
+    return Outcome.BAD_PROGRESS if progress.bad_progress else Outcome.PARTIAL
+
+
+def _state(state) -> tuple:
+    """(q_start, q_goal) [rad] as a result records them: plain tuples, or (None, None)."""
+    if state is None:
+        return None, None
+    return tuple(map(float, state[0])), tuple(map(float, state[1]))
 
 
 def _index_and_seed(index, seed) -> tuple[int, int]:
@@ -487,6 +510,7 @@ class WalkoutWorker:
         if config.action not in self.basis.connect_actions:
             raise ControllerError(f"{config.action!r} is not a connect action of the basis")
         self.task = connect_task(config.furniture, config.action, config.part or None)
+        controllers_given = controllers is not None
         if controllers is None:
             names = self.basis.causal(config.action).controllers
             controllers = controllers_from_basis(self.basis, names)
@@ -500,6 +524,10 @@ class WalkoutWorker:
         ):
             raise ControllerError("a walkout's controllers map names to Controllers")
         self.allowed = tuple(self.controllers)
+        # The action's escape (`CausalGraph.escape`): run alone, as a recovery chain's stage.
+        self.escape = None if controllers_given else self.basis.escape_of(config.action)
+        if self.escape is not None:
+            self.controllers.update(controllers_from_basis(self.basis, [self.escape]))
         self.kinematics = ArmKinematics(config.robot, config.arm)
         self._checker = WalkoutDiagram(config, self.task)
         self._checker_context = self._checker.CreateDefaultContext()
@@ -624,15 +652,27 @@ class WalkoutWorker:
         kin = self.kinematics
         q_goal = kin.joints(q_goal, "q_goal")
         X = FrameGoal(self.site_pose(q_goal).GetAsMatrix4(), self.task.angles)
-        return goals_for(self.controllers, GoalRequest(X, q_start, kin.q_lo, kin.q_hi, q_goal))
+        connect = {n: c for n, c in self.controllers.items() if n != self.escape}
+        return goals_for(connect, GoalRequest(X, q_start, kin.q_lo, kin.q_hi, q_goal))
 
     # --- runs -------------------------------------------------------------------------
 
     def run(
-        self, composition, index: int = 0, seed: int = 0, start=None, path: list | None = None
+        self,
+        composition,
+        index: int = 0,
+        seed: int = 0,
+        start=None,
+        path: list | None = None,
+        *,
+        paired: bool = False,
     ) -> WalkoutResult:
-        """One walkout of `composition`; `start` = (q_start, q_goal, X_WT) overrides sampling.
-        A `path` list (dynamic only) receives the arm's angles [rad] at every update instant.
+        """One walkout of `composition`, or of a chain (`Chain`: its stages in turn within
+        the T updates, `run_stages`); `start` = (q_start, q_goal, X_WT) overrides sampling.
+        `paired` draws the start from the index alone (`walkout_seed(seed, PAIRED, index)`),
+        so every entry's walkout `index` starts from the same (s, s'), and records that seed.
+        A `path` list (dynamic, one composition only) receives the arm's angles [rad] at
+        every update instant. The result records the start and goal angles, q and q' [rad].
 
         A fault inside the walkout (`is_walkout_fault`: no collision-free sample, a solver
         failure, a composition the action does not allow, ...) is recorded as outcome
@@ -641,34 +681,33 @@ class WalkoutWorker:
         within the joint limits and a finite pose, a `path` that is no list or on a kinematic
         walkout, or an index or seed that is no integer in [0, 2**63) (an EstimatesError).
         """
-        composition = Composition.parse(composition)
-        label = composition.label
+        entry = parse_entry(composition)
+        label = entry.label
         index, seed = _index_and_seed(index, seed)
-        wseed = walkout_seed(seed, label, index)
+        wseed = walkout_seed(seed, PAIRED if paired else label, index)
         if start is not None:
             start = self._checked_start(start)
-        if path is not None and not (isinstance(path, list) and self.config.fidelity == "dynamic"):
-            raise ControllerError("a path is a list, recorded by dynamic walkouts only")
-        started = time.perf_counter()
+        if path is not None and not (
+            isinstance(path, list)
+            and self.config.fidelity == "dynamic"
+            and not isinstance(entry, Chain)
+        ):
+            raise ControllerError("a path is a list, recorded by dynamic walkouts of a composition")
+        started, state = time.perf_counter(), None
         try:
-            composition.validate_for(self.allowed)
+            stages = self.stages_of(entry)
             q_start, q_goal, X_WT = start or self.sample(np.random.default_rng(wseed))
+            state = (q_start, q_goal)
             self.kinematics.check_reachable(self.site_pose(q_goal).translation(), self.X_GF)
-            goals = self.goals(q_start, q_goal)
-            if self.config.fidelity == "kinematic":
-                progress = self._run_kinematic(composition, q_start, goals)
+            ran = None
+            if len(stages) == 1:
+                progress = self._run_one(stages[0], q_start, q_goal, X_WT, path)[0]
             else:
-                progress = self._run_dynamic(composition, q_start, goals, X_WT, path)
-            outcome = (
-                Outcome.MET
-                if progress.met
-                else Outcome.BAD_PROGRESS
-                if progress.bad_progress
-                else Outcome.PARTIAL
-            )
+                progress, trace = self.run_stages(_in_turn(stages), q_start, q_goal, X_WT)
+                ran = tuple(label for label, _ in trace)
             return WalkoutResult(
-                label, index, wseed, outcome, progress.phi_start, progress.phi,
-                progress.updates, time.perf_counter() - started,
+                label, index, wseed, _outcome(progress), progress.phi_start, progress.phi,
+                progress.updates, time.perf_counter() - started, None, *_state(state), ran,
             )  # fmt: skip
         except Exception as e:  # a fault is a failed walkout; a bug ends the run
             if not is_walkout_fault(e):
@@ -678,7 +717,133 @@ class WalkoutWorker:
             return WalkoutResult(
                 label, index, wseed, Outcome.FAILED, math.nan, math.nan, 0,
                 time.perf_counter() - started, error or traceback.format_exc(limit=1),
+                *_state(state),
             )  # fmt: skip
+
+    def run_recovery(self, index: int, seed: int, policy) -> WalkoutResult:
+        """The recovery selector's walkout from paired start `index` (as `run(...,
+        paired=True)`): the composition `policy.select` ranks first at the start; on bad
+        progress, re-select at the state it stopped in among the compositions and recovery
+        chains, excluding each one that failed, at most `policy.switches` times; T updates
+        in all. Its label is `RECOVERY`; `stages` records the stages that ran."""
+        index, seed = _index_and_seed(index, seed)
+        wseed = walkout_seed(seed, PAIRED, index)
+        started, state = time.perf_counter(), None
+        try:
+            q_start, q_goal, X_WT = self.sample(np.random.default_rng(wseed))
+            state = (q_start, q_goal)
+            self.kinematics.check_reachable(self.site_pose(q_goal).translation(), self.X_GF)
+            queue, failed, chosen = [], [], []
+
+            def next_stage(q, trace):
+                if queue:
+                    return queue.pop(0)
+                if trace:  # the last connect stalled (a met one ends the run)
+                    if len(chosen) > policy.switches:
+                        return None
+                    failed.append(chosen[-1])
+                labels = policy.compositions if not trace else policy.entries
+                label = policy.select(q, q_goal, labels, failed)
+                chosen.append(label)
+                queue.extend(self.stages_of(parse_entry(label)))
+                return queue.pop(0)
+
+            progress, trace = self.run_stages(next_stage, q_start, q_goal, X_WT)
+            return WalkoutResult(
+                RECOVERY, index, wseed, _outcome(progress), progress.phi_start, progress.phi,
+                progress.updates, time.perf_counter() - started, None, *_state(state),
+                tuple(label for label, _ in trace),
+            )  # fmt: skip
+        except Exception as e:
+            if not is_walkout_fault(e):
+                e.add_note(f"in recovery walkout {index} (walkout seed {wseed})")
+                raise
+            error = f"{type(e).__name__}: {e}".splitlines()[0]
+            return WalkoutResult(
+                RECOVERY, index, wseed, Outcome.FAILED, math.nan, math.nan, 0,
+                time.perf_counter() - started, error, *_state(state),
+            )  # fmt: skip
+
+    def stages_of(self, entry) -> tuple[Composition, ...]:
+        """The compositions `entry` runs, checked: a composition of the action's controllers,
+        or a chain of such and of the action's escape run alone (ControllerError else)."""
+        stages = entry.stages if isinstance(entry, Chain) else (entry,)
+        for stage in stages:
+            if self.escape is not None and stage.priority == (self.escape,):
+                continue
+            stage.validate_for(self.allowed)
+        return stages
+
+    def is_escape(self, stage: Composition) -> bool:
+        """Whether `stage` is the action's escape move (not a connect)."""
+        return self.escape is not None and stage.priority == (self.escape,)
+
+    def run_stages(self, next_stage, q_start, q_goal, X_WT):
+        """Run stages in turn from (q_start, q_goal, X_WT) within T updates in all:
+        ``next_stage(q, trace)`` gives each (a Composition; None ends) from the arm's angles
+        q [rad] where the last one stopped and the trace so far (below). A connect
+        stage that meets its objectives ends the run; one that stalls, and any escape move,
+        goes on to the next stage from the arm's state where it stopped (positions and
+        velocities); an escape whose ready pose no IK reaches is skipped (its Progress None).
+        Returns (Progress, [(stage label, its Progress)...]): met if a connect
+        met; else the last connect's outcome, partial when the T updates ran out. φ_start is
+        the first connect stage's φ_a(s), since an escape's potential is not the action's."""
+        q, v, left, trace = np.array(q_start, dtype=float), None, self.config.steps, []
+        total = Progress()
+        while left > 0:
+            if (stage := next_stage(q, trace)) is None:
+                break
+            if self.is_escape(stage):
+                try:
+                    goals = {self.escape: self._escape_goal(q, q_goal)}
+                except ControllerError:  # no IK reaches the ready pose: go on without it
+                    trace.append((stage.label, None))
+                    continue
+            else:
+                goals = self.goals(q, q_goal)
+            progress, q, v = self._run_stage(stage, q, v, goals, X_WT, left)
+            trace.append((stage.label, progress))
+            left -= progress.updates
+            total.updates += progress.updates
+            if self.is_escape(stage):
+                continue
+            if not math.isfinite(total.phi_start):
+                total.phi_start = progress.phi_start
+            total.phi, total.met, total.bad_progress = (
+                progress.phi,
+                progress.met,
+                progress.bad_progress,
+            )
+            if progress.met:
+                break
+        if not total.met and left <= 0:
+            total.bad_progress = False  # the updates ran out: partial
+        return total, trace
+
+    def _escape_goal(self, q: np.ndarray, q_goal: np.ndarray) -> np.ndarray:
+        """The escape controller's goal (`ReadyController`): IK of the ready pose near q."""
+        X_FG = self.X_GF.inverse()
+
+        def ik(X_WF, seed):
+            return self.kinematics.solve_ik(RigidTransform(X_WF).multiply(X_FG), seed)
+
+        kin = self.kinematics
+        site = FrameGoal(self.site_pose(q_goal).GetAsMatrix4(), self.task.angles)
+        request = GoalRequest(site, q, kin.q_lo, kin.q_hi, q_goal, ik=ik)
+        return self.controllers[self.escape].goal(request)
+
+    def _run_one(self, composition, q_start, q_goal, X_WT, path=None):
+        """One composition from rest at q_start: (Progress, q_end, v_end)."""
+        goals = self.goals(q_start, q_goal)
+        return self._run_stage(composition, q_start, None, goals, X_WT, self.config.steps, path)
+
+    def _run_stage(self, composition, q, v, goals, X_WT, steps, path=None):
+        """`composition` from arm angles q [rad] and velocities v [rad/s] (None: at rest)
+        for at most `steps` updates: (Progress, q_end, v_end)."""
+        if self.config.fidelity == "kinematic":
+            progress, q_end = self._run_kinematic(composition, q, goals, steps)
+            return progress, q_end, None
+        return self._run_dynamic(composition, q, goals, X_WT, path, v, steps)
 
     def _checked_start(self, start):
         """A given start (q_start, q_goal, X_WT) with q as float vectors and X_WT as a
@@ -698,8 +863,9 @@ class WalkoutWorker:
                 )
         return q_start, q_goal, _checked_pose(X_WT, "a start's target pose X_WT")
 
-    def _run_kinematic(self, composition: Composition, q_start, goals) -> Progress:
-        """Integrate the composed command with perfect tracking; no dynamics, no contact."""
+    def _run_kinematic(self, composition: Composition, q_start, goals, steps: int):
+        """Integrate the composed command with perfect tracking, no dynamics or contact, for
+        at most `steps` updates: (Progress, q_end)."""
         kin = self.kinematics
         composer = Composer(kin.q_lo, kin.q_hi, kin.v_max, self.config.settings)
         controllers = [self.controllers[n] for n in composition.priority]
@@ -709,19 +875,19 @@ class WalkoutWorker:
             compiled = CompiledUpdate(composer, controllers, kin.chain)
             tasks = compiled.pack([goals[n] for n in composition.priority])
             X_GF = self.X_GF.GetAsMatrix4()
-            for _ in range(self.config.steps):
+            for _ in range(steps):
                 q = q + compiled.update(q, q, X_GF, tasks, progress)[0]
                 if progress.done:
                     break
-            return progress
+            return progress, q
         pairs = [(c.step, goals[n]) for c, n in zip(controllers, composition.priority, strict=True)]
         frame_state, compose, X_GF = kin.frame_state, composer.step, self.X_GF
-        for _ in range(self.config.steps):
+        for _ in range(steps):
             frame = frame_state(q, X_GF)
             q = q + compose([step(frame, goal) for step, goal in pairs], q, progress)
             if progress.done:
                 break
-        return progress
+        return progress, q
 
     def _simulation(self, composition: Composition) -> _Run:
         if (run := self._runs.get(composition)) is None:
@@ -738,15 +904,19 @@ class WalkoutWorker:
             self._runs[composition] = run
         return run
 
-    def _run_dynamic(self, composition, q_start, goals, X_WT, path=None) -> Progress:
+    def _run_dynamic(self, composition, q_start, goals, X_WT, path=None, v_start=None, steps=None):
+        """Simulate from (q_start, v_start) [rad, rad/s] for at most `steps` updates (None:
+        T): (Progress, q_end, v_end)."""
         run = self._simulation(composition)
         d, context = run.diagram, run.context
         context.SetTime(0.0)
         d.plant.SetPositions(run.plant_context, d.arm, q_start)
-        d.plant.SetVelocities(run.plant_context, d.arm, np.zeros(len(q_start)))
+        v0 = np.zeros(len(q_start)) if v_start is None else v_start
+        d.plant.SetVelocities(run.plant_context, d.arm, v0)
         d._set_target_pose(run.plant_context, X_WT)
         d.set_goals(context, goals)
-        composer, steps = d.composer, self.config.steps
+        composer = d.composer
+        steps = self.config.steps if steps is None else min(steps, self.config.steps)
         period = composer.period
 
         def record(root):  # the arm at each update instant
@@ -761,12 +931,17 @@ class WalkoutWorker:
         else:
             run.simulator.set_monitor(record)
         run.simulator.Initialize()
-        run.simulator.AdvanceTo((steps + 0.5) * period)
+        # Updates fall at 0, P, 2P, ...: the run's k-th is at (k - 1) P, and the composition
+        # ends the run at its T-th (`end_after`); a shorter budget stops half a period after.
+        horizon = steps + 0.5 if steps == self.config.steps else steps - 0.5
+        run.simulator.AdvanceTo(horizon * period)
         s = composer.status(context)
-        return Progress(
+        progress = Progress(
             updates=s["updates"], phi=s["phi"], phi_start=s["phi_start"],
             met=s["met"], bad_progress=s["bad_progress"],
         )  # fmt: skip
+        q = d.plant.GetPositions(run.plant_context, d.arm)
+        return progress, q, d.plant.GetVelocities(run.plant_context, d.arm)
 
     def pointwise(self, composition, index: int = 0, seed: int = 0) -> float:
         """The paper's point-wise prediction from one sampled (s, s'): one controller update."""

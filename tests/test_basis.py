@@ -48,7 +48,7 @@ def fails(match, build, *args):
 
 def test_default_basis_follows_the_paper():
     b = default_basis()
-    assert b.controller_names == ("pose", "pos", "rot", "screw")
+    assert b.controller_names == ("pose", "pos", "rot", "screw", "escape")  # escape: ours
     assert b.controller("pos").tolerance == 0.005
     assert b.controller("screw").params["theta"] == pytest.approx(1.5708)
     assert b.connect_actions == ("insert", "screw")
@@ -75,8 +75,33 @@ def test_action_space_counts():
     b = default_basis()
     assert len(b.action_space("insert")) == 2
     assert len(b.action_space("screw")) == 6
-    assert len(b.action_space()) == 4 + 12 + 24 + 24
-    assert len(set(b.action_space())) == 64
+    # Φ's five controllers (the paper's four and the escape), subsets of at most four
+    assert len(b.action_space()) == 5 + 20 + 60 + 120
+    assert len(set(b.action_space())) == 205
+
+
+def test_recovery_space_is_the_escape_then_each_composition():
+    b = default_basis()
+    assert b.escape_of("insert") == b.escape_of("screw") == "escape"
+    chains = b.recovery_space("insert")
+    assert [c.label for c in chains] == [f"escape → {c.label}" for c in b.action_space("insert")]
+    assert all(c.stages[0] == Composition(("escape",)) for c in chains)
+    assert len(b.recovery_space("screw")) == 6
+    assert b.controller("escape").kind == "ready"
+
+
+def test_an_escape_must_be_another_known_controller_of_a_connect():
+    text = default_basis().to_yaml()
+    assert "    escape: escape\n" in text
+
+    def edited(line):
+        return lambda: from_yaml(text.replace("    escape: escape\n", line, 1))
+
+    fails(r"unknown controller 'nope'", edited("    escape: nope\n"))
+    fails(r"one of its own controllers", edited("    escape: pos\n"))
+    bare = text.replace("    escape: escape\n", "")
+    assert from_yaml(bare).recovery_space("insert") == ()
+    assert from_yaml(bare).hash != default_basis().hash
 
 
 def test_action_space_is_the_permutations_in_a_fixed_order():
@@ -111,7 +136,7 @@ def test_lookups_name_the_unknown():
 
 
 def test_kinds_are_what_implementations_must_provide():
-    assert default_basis().kinds == {"pose", "pos", "rot", "screw"}
+    assert default_basis().kinds == {"pose", "pos", "rot", "screw", "ready"}
     assert basis(controllers=[spec("fine", kind="pos")]).kinds == {"pos"}
 
 

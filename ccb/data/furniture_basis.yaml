@@ -23,6 +23,11 @@ controllers:                       # Φ = {φ_6Dpose, φ_pos, φ_rot, φ_screw} 
     tolerance: 0.05                # [rad]
     description: "φ_screw = ½(q_wrist − q_goal_wrist)², q_goal_wrist = q_init_wrist + θ."
     params: {theta: 1.5708}        # θ [rad]: a quarter turn (the wrist roll spans 6.12 rad)
+  escape:                          # not the paper's: the connects' recovery (below)
+    kind: ready
+    tolerance: 0.01                # [rad] on the largest joint error
+    description: "φ_ready = ½‖q − q_ready‖²: back off to the ready pose, out of a local minimum or a joint limit."
+    params: {distance: 0.05}       # [m] the held site above its goal
 
 causal_graphs:
   # Fig. 3: single-objective controllers, named phi-<controller> after the paper's φ. Once
@@ -34,18 +39,22 @@ causal_graphs:
   phi-screw: {controllers: [screw], effects: ["screwed(?obj, ?theta)"]}
   # Fig. 4: multi-objective connect actions, named like their temporal graphs: which
   # controllers, when they may run, and the composed effect. How to compose them is chosen
-  # from the estimates over the action space (the permutations of the controllers).
+  # from the estimates over the action space (the permutations of the controllers). A
+  # connect that stalls may escape: the escape controller runs alone, then the connect is
+  # retried (the recovery chains "escape → c"; see `ccb evaluate`).
   insert:
     connect: true
     preconditions: ["holding(?obj)", "grounded(?target)", "can-insert(?obj, ?target)",
                     "at-pose(?obj, ready)"]
     controllers: [pos, rot]
+    escape: escape
     effects: ["aligned(?obj, ?target)", "connected(?obj, ?target)"]
   screw:
     connect: true
     preconditions: ["holding(?obj)", "grounded(?target)", "can-screw(?obj, ?target)",
                     "at-pose(?obj, ready)"]
     controllers: [pos, rot, screw]
+    escape: escape
     effects: ["aligned(?obj, ?target)", "screwed(?obj, ?theta)", "connected(?obj, ?target)"]
 
 temporal_graphs:
