@@ -12,6 +12,10 @@ read by 0.2; patch releases never change it.
 
 Walkouts are checkpointed one JSON line each (``ccb.estimators.open_checkpoint``), so a
 killed run resumes from the walkouts it finished.
+
+An adaptive table (``ccb.adaptive``) holds as many walkouts of each composition as its rule
+gave it (each estimate's n) and an :class:`AdaptiveRecord` of how it stopped, under the
+optional key ``adaptive``; a fixed-n table, and every older file, has none.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ccb import __version__
+from ccb.adaptive import RULE, STOPS, Adaptive
 from ccb.composition import Composition
 from ccb.errors import CcbError, EstimatesError
 from ccb.io import atomic_write_text, read_bounded
@@ -231,6 +236,61 @@ def _check_estimate(e: Estimate) -> None:
             raise EstimatesError(f"{key} of '{e.label}' is negative.")
 
 
+# ---- an adaptive run --------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class AdaptiveRecord:
+    """How an adaptive estimate was made and stopped (``ccb.adaptive``): its `rule`, the
+    settings (`epsilon` [P̂ units], `confidence`, `first` and `batch` walkouts, at most
+    `max_walkouts` per composition), the `rounds` it ran, why it `stopped` (``confident``:
+    the choice is ε-best at the confidence; ``max-walkouts``: every contender reached the
+    cap) and its `walkouts` over all compositions."""
+
+    rule: str
+    epsilon: float
+    confidence: float
+    first: int
+    batch: int
+    max_walkouts: int
+    rounds: int
+    stopped: str
+    walkouts: int
+
+    def __post_init__(self) -> None:
+        if self.rule != RULE:
+            raise EstimatesError(f"the adaptive rule {self.rule!r} is unknown; ccb makes {RULE!r}.")
+        if self.stopped not in STOPS:
+            raise EstimatesError(
+                f"the adaptive stop {self.stopped!r} is unknown; it is one of {', '.join(STOPS)}."
+            )
+        settings = self.settings.validate()  # as plain float and int
+        for key in ("epsilon", "confidence", "first", "batch", "max_walkouts"):
+            object.__setattr__(self, key, getattr(settings, key))
+        for key in ("rounds", "walkouts"):
+            if _int(getattr(self, key), f"the adaptive '{key}'") < 1:
+                raise EstimatesError(f"the adaptive '{key}' must be >= 1.")
+
+    @property
+    def settings(self) -> Adaptive:
+        """The settings the run was made with."""
+        return Adaptive(self.epsilon, self.confidence, self.max_walkouts, self.first, self.batch)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON data: every field."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def from_dict(cls, data: Any) -> AdaptiveRecord:
+        """Inverse of :meth:`to_dict`, strictly (no missing or unknown keys)."""
+        _keys(data, "the adaptive record", [f.name for f in fields(cls)])
+        for key in ("rule", "stopped"):
+            _text(data[key], f"the adaptive '{key}'")
+        for key in ("first", "batch", "max_walkouts", "rounds", "walkouts"):
+            _int(data[key], f"the adaptive '{key}'")
+        return cls(**data)
+
+
 # ---- one action -------------------------------------------------------------------------
 
 _TABLE_KEYS = (
@@ -246,6 +306,7 @@ _TABLE_KEYS = (
     "starts",
     "time_step",
     "robot",
+    "adaptive",
 )
 
 
@@ -253,7 +314,8 @@ _TABLE_KEYS = (
 class EstimateTable:
     """The estimates of every composition of ``action``, made by ``method`` (e.g. walkouts)
     at ``fidelity`` (e.g. kinematic, dynamic) with at most ``steps`` controller updates per
-    walkout, from ``seed``. ``best()`` and ``ranked()`` are precomputed at construction."""
+    walkout, from ``seed``; ``adaptive`` records an adaptive run's rule and stop (None: a
+    fixed n). ``best()`` and ``ranked()`` are precomputed at construction."""
 
     action: str
     method: str
@@ -267,6 +329,7 @@ class EstimateTable:
     starts: str = "uniform"  # the walkouts' start distribution: "uniform" or "ready"
     time_step: float | None = None  # [s] the dynamic walkout plant's step (None: not recorded)
     robot: str = ROBOT  # "<robot>/<arm>" the walkouts ran on
+    adaptive: AdaptiveRecord | None = None
     _ranked: tuple[Estimate, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -300,10 +363,29 @@ class EstimateTable:
         labels = Counter(e.label for e in self.estimates)
         if max(labels.values()) > 1:
             raise EstimatesError(f"the table repeats composition '{labels.most_common(1)[0][0]}'.")
+        self._check_adaptive()
         ranked = sorted(
             self.estimates, key=lambda e: (-e.p_hat, -e.met_fraction, e.mean_updates, e.label)
         )
         object.__setattr__(self, "_ranked", tuple(ranked))
+
+    def _check_adaptive(self) -> None:
+        """An adaptive record (a mapping is read as one) agrees with the estimates."""
+        if isinstance(self.adaptive, Mapping):
+            object.__setattr__(self, "adaptive", AdaptiveRecord.from_dict(self.adaptive))
+        a = self.adaptive
+        if a is None:
+            return
+        if not isinstance(a, AdaptiveRecord):
+            raise EstimatesError(f"the table's 'adaptive' must be an AdaptiveRecord, not {a!r}.")
+        if self.method != "walkout":
+            raise EstimatesError(f"an adaptive table is made by walkouts, not {self.method!r}.")
+        total = sum(e.n for e in self.estimates)
+        if a.walkouts != total or self.walkouts_per_composition > a.max_walkouts:
+            raise EstimatesError(
+                f"the adaptive record ({a.walkouts} walkouts, at most {a.max_walkouts} each) "
+                f"does not match the estimates' {total} (at most {self.walkouts_per_composition})."
+            )
 
     def best(self, action: str | None = None) -> Estimate:
         """The estimate of highest p̂ (ties: higher met fraction, then fewer mean updates,
@@ -330,10 +412,12 @@ class EstimateTable:
         starts: str = "uniform",
         time_step: float | None = None,
         robot: str = ROBOT,
+        adaptive: AdaptiveRecord | None = None,
     ) -> EstimateTable:
         """Group ``results`` by composition over ``basis.action_space(action)``; every
         composition needs walkouts, and a walkout of any other composition is refused.
-        `robot` is ``"<robot>/<arm>"``, the arm the walkouts ran on."""
+        `robot` is ``"<robot>/<arm>"``, the arm the walkouts ran on; `adaptive` records an
+        adaptive run."""
         space = {c.label: c for c in basis.action_space(action)}
         groups: dict[str, list[WalkoutResult]] = {label: [] for label in space}
         for r in results:
@@ -345,13 +429,17 @@ class EstimateTable:
         return cls(
             action, method, fidelity, steps, seed, estimates, basis.hash,
             walkouts_per_composition=n, starts=starts, time_step=time_step, robot=robot,
+            adaptive=adaptive,
         )  # fmt: skip
 
     # ---- files --------------------------------------------------------------------------
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON data, the estimates as their own dicts: the inverse of :meth:`from_dict`."""
-        d = {key: getattr(self, key) for key in _TABLE_KEYS}
+        """Plain JSON data, the estimates as their own dicts: the inverse of :meth:`from_dict`.
+        A fixed-n table has no ``adaptive`` key, as before adaptive runs existed."""
+        d = {key: getattr(self, key) for key in _TABLE_KEYS if key != "adaptive"}
+        if self.adaptive is not None:
+            d["adaptive"] = self.adaptive.to_dict()
         return {**d, "estimates": [e.to_dict() for e in self.estimates]}
 
     def to_json(self) -> str:
@@ -372,8 +460,9 @@ class EstimateTable:
     @classmethod
     def from_dict(cls, data: Any) -> EstimateTable:
         """Parse the JSON data of :meth:`to_dict`, strictly (no missing or unknown keys)."""
-        # Older tables lack 'starts', 'time_step' or 'robot'.
-        _keys(data, "the estimates file", _TABLE_KEYS, optional=("starts", "time_step", "robot"))
+        # Older tables lack 'starts', 'time_step' or 'robot'; fixed-n ones lack 'adaptive'.
+        optional = ("starts", "time_step", "robot", "adaptive")
+        _keys(data, "the estimates file", _TABLE_KEYS, optional=optional)
         if not isinstance(data["estimates"], list):
             raise EstimatesError("'estimates' must be a list.")
         names = [f.name for f in fields(Estimate)]
@@ -384,7 +473,10 @@ class EstimateTable:
             if not isinstance(e["priority"], list):
                 raise EstimatesError(f"'priority' of estimate {i} must be a list of names.")
             estimates.append(Estimate(**e))
-        return cls(**{**data, "estimates": tuple(estimates)})
+        adaptive = data.get("adaptive")
+        if adaptive is not None:
+            adaptive = AdaptiveRecord.from_dict(adaptive)
+        return cls(**{**data, "estimates": tuple(estimates), "adaptive": adaptive})
 
     @classmethod
     def load(
@@ -454,7 +546,8 @@ class EstimateTable:
 
     def summary_dict(self) -> dict[str, Any]:
         """The machine-readable summary (CLI ``--json``), estimates best first with all their
-        fields; ``seconds`` is the total walkout time, independent of the number of workers."""
+        fields; ``seconds`` is the total walkout time, independent of the number of workers;
+        ``adaptive`` is the adaptive record, or None for a fixed n."""
         return {
             "action": self.action,
             "method": self.method,
@@ -466,13 +559,15 @@ class EstimateTable:
             "time_step": self.time_step,
             "seconds": math.fsum(e.seconds for e in self.estimates),
             "estimates": [e.to_dict() for e in self._ranked],
+            "adaptive": None if self.adaptive is None else self.adaptive.to_dict(),
         }
 
 
 def format_table(table: EstimateTable) -> str:
-    """The paper's table form as text (composition, P̂, 95% interval, n), best first. An
-    online table's walkouts are one per composition, deterministic from one start: no
-    interval is shown, since there is no sample to draw one from."""
+    """The paper's table form as text (composition, P̂, 95% interval, n), best first, and
+    for an adaptive table a line on how it stopped. An online table's walkouts are one per
+    composition, deterministic from one start: no interval is shown, since there is no
+    sample to draw one from."""
     online = table.method == "online"
     rows = [(e.label, f"{e.p_hat:.3f}", _interval(e, online), str(e.n)) for e in table.ranked()]
     head = ("composition a", "P̂(s'|s,a)", "95% interval", "n")
@@ -486,7 +581,21 @@ def format_table(table: EstimateTable) -> str:
     def line(r: tuple[str, ...]) -> str:
         return f"{r[0]:<{widths[0]}}  {r[1]:>{widths[1]}}  {r[2]:>{widths[2]}}  {r[3]:>{widths[3]}}"
 
-    return "\n".join([title, line(head), *map(line, rows)]) + "\n"
+    lines = [title, line(head), *map(line, rows)]
+    if table.adaptive is not None:
+        lines.append(_adaptive_line(table.adaptive, len(table.estimates)))
+    return "\n".join(lines) + "\n"
+
+
+def _adaptive_line(a: AdaptiveRecord, compositions: int) -> str:
+    """How an adaptive run stopped, in words."""
+    within = f"within ε = {a.epsilon:g} of the best P̂ with confidence {a.confidence:g}"
+    stop = "confident" if a.stopped == "confident" else "at max-walkouts"
+    why = f"the first is {within}" if a.stopped == "confident" else f"none was shown {within}"
+    return (
+        f"adaptive ({a.rule}): stopped {stop} after {a.rounds} round{'s' * (a.rounds != 1)}, "
+        f"{a.walkouts} walkouts of at most {a.max_walkouts * compositions}: {why}"
+    )
 
 
 def _interval(e: Estimate, online: bool) -> str:

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ccb import __version__
+from ccb.adaptive import Adaptive
 from ccb.checks import is_integer, is_real
 from ccb.errors import EstimatesError
 from ccb.estimates import METHODS, WalkoutResult, walkout_from_record, walkout_seed
@@ -60,6 +61,10 @@ class EstimateRequest:
 
     `n` None: `DEFAULT_WALKOUTS` (online: 1); `per_composition` is the number run.
 
+    `adaptive` (walkouts only, with `n` None): stop each composition's walkouts once the
+    choice is made, ε-best at its confidence (`ccb.adaptive`), at most its `max_walkouts`
+    each, which `per_composition` then is.
+
     `starts`: the walkouts' start distribution, ``uniform`` (the paper's) or ``ready`` (the
     supervisor's ready pose, each joint off by U[-ready_noise, ready_noise] [rad]).
     `time_step` [s]: the dynamic walkout plant's step (None: `WalkoutConfig`'s; it must
@@ -80,10 +85,14 @@ class EstimateRequest:
     furniture: str | None = None
     furniture_path: tuple[str, ...] = ()
     start: Any = None  # online only: (q_start [rad], q_goal [rad], X_WT)
+    adaptive: Adaptive | None = None
 
     @property
     def per_composition(self) -> int:
-        """The walkouts (or sampled states) run per composition: `n`, or its default."""
+        """The walkouts (or sampled states) run per composition, at most: `n`, or its
+        default, or the adaptive settings' `max_walkouts`."""
+        if isinstance(self.adaptive, Adaptive):
+            return self.adaptive.max_walkouts
         if self.n is None:
             return 1 if self.method == "online" else DEFAULT_WALKOUTS
         return self.n
@@ -92,6 +101,22 @@ class EstimateRequest:
         """The action space of the request, or EstimatesError naming its first bad field."""
         if self.start is not None and self.method != "online":
             raise EstimatesError("a start state is only for the online method.")
+        if self.adaptive is not None:
+            if not isinstance(self.adaptive, Adaptive):
+                raise EstimatesError(
+                    f"adaptive must be an Adaptive or None, not {self.adaptive!r}."
+                )
+            if self.method != "walkout":
+                raise EstimatesError(
+                    f"an adaptive estimate stops walkouts once the choice is made: it is for the "
+                    f"walkout method, not {self.method}."
+                )
+            if self.n is not None:
+                raise EstimatesError(
+                    "an adaptive estimate chooses each composition's walkouts: give its "
+                    "max_walkouts, not n."
+                )
+            self.adaptive.validate()
         if self.method == "online" and self.n is not None and _integer(self.n) != 1:
             raise EstimatesError(
                 "the online method runs one walkout per composition (it is deterministic "
