@@ -102,6 +102,17 @@ def _number(low: float, high: float):
     return _bounded(float, "a number", low, high, f"a number in [{low:g}, {high:g}]")
 
 
+def _open_unit(text: str) -> float:
+    """An argparse type: a number strictly between 0 and 1."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1), got {text.strip()}")
+    return value
+
+
 def _path(text: str) -> Path:
     """An argparse type: a path, never empty (`Path("")` would be the current directory)."""
     if not text.strip():
@@ -398,7 +409,77 @@ def _add_estimate(sub) -> None:
     p.add_argument("--out", type=_path, help="write the table here; its checkpoint goes beside it")
     p.add_argument("--json", type=_path, help="write the summary here")
     p.add_argument("--resume", action="store_true", help="continue the checkpoint of --out")
+    _add_adaptive(p)
     p.set_defaults(run=_run_estimate)
+
+
+ADAPTIVE_FLAGS = ("epsilon", "confidence", "max_walkouts", "first", "batch")
+
+
+def _add_adaptive(p) -> None:
+    from ccb import adaptive as a
+    from ccb.estimators import MAX_WALKOUTS
+
+    walkouts = _integer(1, MAX_WALKOUTS)
+    p.add_argument(
+        "--adaptive", action="store_true",
+        help="run walkouts in rounds until the choice is made: the chosen composition's P̂ "
+        "within --epsilon of the best's, with probability --confidence (LUCB; see ccb.adaptive)",
+    )  # fmt: skip
+    p.add_argument(
+        "--epsilon", type=_open_unit, metavar="ε",
+        help=f"with --adaptive: the P̂ the choice may lose (default {a.DEFAULT_EPSILON})",
+    )  # fmt: skip
+    p.add_argument(
+        "--confidence", type=_open_unit, metavar="C",
+        help=f"with --adaptive: the probability the choice is that good (default "
+        f"{a.DEFAULT_CONFIDENCE})",
+    )  # fmt: skip
+    p.add_argument(
+        "--max-walkouts", type=walkouts, metavar="N",
+        help=f"with --adaptive: per composition, at most (default {a.DEFAULT_MAX_WALKOUTS})",
+    )  # fmt: skip
+    p.add_argument(
+        "--first", type=_integer(2, MAX_WALKOUTS), metavar="N0",
+        help=f"with --adaptive: walkouts of every composition in the first round (default "
+        f"{a.DEFAULT_FIRST})",
+    )  # fmt: skip
+    p.add_argument(
+        "--batch", type=walkouts, metavar="B",
+        help=f"with --adaptive: more walkouts per chosen composition in each later round "
+        f"(default {a.DEFAULT_BATCH})",
+    )  # fmt: skip
+
+
+def _adaptive(args):
+    """The `ccb.adaptive.Adaptive` settings of --adaptive and its flags, or None without
+    it; CcbError, naming the flags, for flags that do not go together."""
+    given = [f"--{k.replace('_', '-')}" for k in ADAPTIVE_FLAGS if getattr(args, k) is not None]
+    if not args.adaptive:
+        if given:
+            raise CcbError(f"{given[0]} is a setting of --adaptive: add --adaptive or drop it")
+        return None
+    if args.method != "walkout":
+        raise CcbError(
+            f"--adaptive stops walkouts once the choice is made: it is for --method walkout, "
+            f"not {args.method}"
+        )
+    if args.walkouts is not None:
+        raise CcbError(
+            "--adaptive chooses how many walkouts each composition gets: give --max-walkouts "
+            "instead of --walkouts"
+        )
+    from ccb.adaptive import Adaptive
+
+    settings = Adaptive(
+        **{k: getattr(args, k) for k in ADAPTIVE_FLAGS if getattr(args, k) is not None}
+    )
+    if settings.max_walkouts < settings.first:
+        raise CcbError(
+            f"--max-walkouts {settings.max_walkouts} is below --first, the first round's "
+            f"{settings.first} walkouts of every composition"
+        )
+    return settings.validate()
 
 
 def _run_estimate(args) -> dict:
@@ -413,13 +494,14 @@ def _run_estimate(args) -> dict:
             "--method online runs one walkout per composition (it is deterministic from its "
             "one start): drop --walkouts"
         )
+    adaptive = _adaptive(args)
     checkpoint = checkpoint_path(args.out) if args.out else None
-    held = len(read_checkpoint(checkpoint)[1]) if args.resume else 0  # before this run
+    kept = read_checkpoint(checkpoint)[1] if args.resume else []  # before this run
     request = EstimateRequest(
         args.action, method=args.method, fidelity=args.fidelity, n=args.walkouts,
         seed=args.seed, steps=args.steps, starts=args.starts, ready_noise=args.ready_noise,
         time_step=args.time_step, furniture=args.furniture,
-        furniture_path=tuple(map(str, args.furniture_path or ())),
+        furniture_path=tuple(map(str, args.furniture_path or ())), adaptive=adaptive,
     )  # fmt: skip
     from ccb.diagrams.scenario import load_scenario
 
@@ -430,6 +512,8 @@ def _run_estimate(args) -> dict:
         checkpoint=checkpoint, resume=args.resume, progress=not args.quiet,
     )  # fmt: skip
     wall = time.perf_counter() - started
+    n = {e.label: e.n for e in table.estimates}
+    held = sum(r.index < n.get(r.composition_label, 0) for r in kept)  # those the table used
     if args.out:
         table.save(args.out)
     print(format_table(table), end="")

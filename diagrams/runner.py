@@ -43,7 +43,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, replace
@@ -168,8 +168,14 @@ def run_walkouts(
     progress: bool = True,
     basis: CausalControlBasis | None = None,
     start: Start | None = None,
+    indices: Mapping[str, Iterable[int]] | None = None,
 ) -> list[WalkoutResult]:
     """``n`` walkouts of each composition, sorted by (composition order, index).
+
+    ``indices`` maps every composition's label to the indices (in [0, n)) to run of it now,
+    instead of all n: the rounds of an adaptive estimate (``ccb.diagrams.adaptive``), which
+    share one checkpoint whose header names n. ``progress`` may be a tqdm bar to update
+    (and leave open) instead of True for a bar of this run's own.
 
     ``method="pointwise"`` runs the paper's point-wise estimate instead: one controller update
     per sampled state, recorded as a ``partial`` result with φ(s) = 1, φ(s_T) = 1 − p and
@@ -202,6 +208,8 @@ def run_walkouts(
     basis_yaml = None if basis is None or basis.hash == default_basis().hash else basis.to_yaml()
 
     items = [(label, i) for label in labels for i in range(n)]
+    if indices is not None:  # some of them only: an adaptive round
+        items = _indexed(indices, labels, n)
     done: dict[tuple[str, int], WalkoutResult] = {}
     log = None
     if checkpoint is not None:
@@ -215,8 +223,8 @@ def run_walkouts(
 
     try:
         chunks = _execute(config, basis_yaml, method, seed, todo, start, workers, client, scheduler)
-        bar = tqdm(
-            total=len(items), initial=len(done), disable=not progress,
+        bar = progress if isinstance(progress, tqdm) else tqdm(
+            total=len(items), initial=len(items) - len(todo), disable=not progress,
             unit="update" if method == "pointwise" else "walkout",
             desc=f"{config.action} {method} ({config.fidelity})", dynamic_ncols=True,
         )  # fmt: skip
@@ -229,11 +237,29 @@ def run_walkouts(
                 bar.update(len(results))
         finally:
             chunks.close()  # stops the executor at once on an error or an interrupt
-            bar.close()
+            if bar is not progress:
+                bar.close()
     finally:
         if log is not None:
             log.close()
     return [done[item] for item in items]
+
+
+def _indexed(indices, labels: list[str], n: int) -> list[tuple[str, int]]:
+    """The (label, index) items `indices` names, checked: every label once, each index an
+    integer in [0, n) named once; sorted by (composition order, index)."""
+    if not isinstance(indices, Mapping) or set(indices) != set(labels):
+        raise EstimatesError(f"indices must map each composition ({', '.join(labels)}) to indices.")
+    items = []
+    for label in labels:
+        what = f"a walkout index of '{label}'"
+        if not isinstance(indices[label], Iterable) or isinstance(indices[label], str | bytes):
+            raise EstimatesError(f"the indices of '{label}' must be a list of integers.")
+        chosen = [non_negative_int(i, what, n - 1) for i in indices[label]]
+        if len(set(chosen)) != len(chosen):
+            raise EstimatesError(f"indices name a walkout of '{label}' twice.")
+        items += [(label, i) for i in sorted(chosen)]
+    return items
 
 
 def _plain_start(start, dof: int) -> Start | None:
@@ -581,6 +607,8 @@ def run_estimate(
 ) -> EstimateTable:
     """The estimate table `request` asks for (see `EstimateRequest`), from the walkouts of
     `run_walkouts` with its executors and checkpoints. ``basis`` None is the default basis.
+    With ``request.adaptive`` the walkouts run in rounds (`ccb.diagrams.adaptive`) and the
+    table records how they stopped.
     The walkouts run as `scenario` executes (`WalkoutConfig.from_scenario`: its composer
     settings, robot, arm and walkout settings; None: the defaults); the request's furniture path,
     else the scenario's, finds the piece. The workers receive its spec, not its name."""
@@ -608,15 +636,22 @@ def run_estimate(
     basis_yaml = None if basis.hash == default_basis().hash else basis.to_yaml()
     if method == "online" and start is None:
         start = cached_worker(config, basis_yaml).sample(np.random.default_rng(seed))
-    results = run_walkouts(
-        config, space, n, seed, method="pointwise" if method == "pointwise" else "walkout",
+    run = dict(
         workers=workers, client=client, scheduler=scheduler, checkpoint=checkpoint,
-        resume=resume, progress=progress, basis=basis, start=start,
+        resume=resume, progress=progress, basis=basis,
     )  # fmt: skip
+    if r.adaptive is None:
+        method_run = "pointwise" if method == "pointwise" else "walkout"
+        results = run_walkouts(config, space, n, seed, method=method_run, start=start, **run)
+        adaptive = None
+    else:  # rounds of run_walkouts until the choice is made
+        from .adaptive import run_adaptive  # it imports this module
+
+        results, adaptive = run_adaptive(config, space, seed, r.adaptive, **run)
     starts = r.starts
     return EstimateTable.from_results(
         basis, r.action, results, method=method, fidelity=config.fidelity, steps=config.steps,
         seed=seed, starts=starts if starts == "uniform" else f"{starts} ±{ready_noise:g} rad",
         time_step=config.time_step if config.fidelity == "dynamic" else None,
-        robot=config.robot_arm,
+        robot=config.robot_arm, adaptive=adaptive,
     )  # fmt: skip
