@@ -142,6 +142,15 @@ def test_ccb_estimate_on_a_dask_scheduler_matches_one_local_worker(tmp_path, sch
     assert by_dask == walkouts_of(tmp_path / "local.json.ckpt.jsonl")
 
 
+def test_an_adaptive_estimate_on_a_dask_scheduler_matches_one_local_worker(tmp_path, scheduler):
+    run = ("insert", "--adaptive", "--max-walkouts", "20", "--first", "10", "--batch", "5",
+           "--fidelity", "kinematic", "--steps", "60")  # fmt: skip
+    on_dask = ccb_estimate(tmp_path, "dask", *run, "--scheduler", scheduler)
+    local = ccb_estimate(tmp_path, "local", *run, "--workers", "1")
+    assert on_dask["adaptive"]["rounds"] >= 2  # a round after the first, on Dask too
+    assert untimed(on_dask) == untimed(local)
+
+
 def test_run_walkouts_on_a_scheduler_or_a_client_without_a_default_client(scheduler):
     with pytest.raises(ValueError, match="No clients found"):
         distributed.default_client()  # nothing here supplies one, as in the command line
