@@ -5,9 +5,10 @@ features (:func:`state_features`) are both scaled to [0, 1] by the joint range. 
 entry of an action's space (a composition or a recovery chain label), the
 :class:`ConditionedEstimator` averages the Eq. 1 scores of the k nearest walkouts, weighted by
 a Gaussian kernel, and shrinks the average towards the entry's global mean p̄ (the paper's
-averaged P̂) with the weight of `prior` walkouts. The bandwidth adapts to the k-th
-neighbour, so every weight is in [e^−½, 1] wherever the state lies: the prior dominates only
-for an entry of few rows, not far from the data. :func:`calibration` measures how well
+averaged P̂) with the weight of `prior` walkouts; k and the prior are chosen per entry by
+the leave-one-out Brier score, so an entry whose outcomes the state barely predicts keeps
+near its global P̂ (a large prior). The bandwidth adapts to the k-th neighbour, so every
+weight is in [e^−½, 1] wherever the state lies: far from the data the prior does not grow. :func:`calibration` measures how well
 predictions match outcomes (`Records` keeps the walkouts, as one compact .npz file).
 """
 
@@ -31,6 +32,7 @@ FORMAT = "ccb-records/1"
 MAX_RECORDS_BYTES = 64 << 20  # [bytes] on disk; 500 walkouts × 12 entries is about 0.5 MB
 MAX_UNPACKED_BYTES = 512 << 20  # [bytes] the arrays a records file may inflate to
 K_GRID = (5, 10, 20, 40, 80)  # neighbour counts `fit` chooses from by leave-one-out Brier
+PRIOR_GRID = (1.0, 5.0, 20.0, 50.0)  # prior weights [walkouts] it chooses from with k
 _FAR = 1e6  # a padding row's features: farther than any real row (those are ~[0, 1])
 _SPEC = {  # array in the .npz → (dtype, or "U" for text; ndim)
     "format": ("U", 0), "labels": ("U", 1), "entry": ("int64", 1), "q_start": ("float32", 2),
@@ -264,8 +266,9 @@ class ConditionedEstimator:
     For entry e and features x, over the k nearest training rows of e (distances d_i, Eq. 1
     scores s_i): P̂(x) = (Σ w_i s_i + m0 p̄_e) / (Σ w_i + m0), with w_i = exp(−d_i² / 2h²),
     h = d_k the adaptive bandwidth (h = 0, all k at x: w_i = 1), p̄_e the entry's mean score
-    and m0 = `prior` walkouts of weight. P̂ is in [0, 1]. After `fit`, ``k``, ``loo_brier``
-    (None for an entry of one row), ``p_bar`` and ``n`` map each label to its value.
+    and m0 = `prior` walkouts of weight. P̂ is in [0, 1]. After `fit`, ``k``, ``prior``,
+    ``loo_brier`` (None for an entry of one row), ``p_bar`` and ``n`` map each label to its
+    value.
 
     Batches query a kd-tree per entry. One state (`predict`, `predict_all`, `select`) takes
     one vectorised pass over every entry's rows at once instead, a few numpy calls in all
@@ -279,7 +282,7 @@ class ConditionedEstimator:
         self.loo_brier: dict[str, float | None] = {}
         self.p_bar: dict[str, float] = {}
         self.n: dict[str, int] = {}
-        self.prior = 1.0
+        self.prior: dict[str, float] = {}
         self._trees: dict[int, cKDTree] = {}
         self._x2: np.ndarray | None = None  # squared norms of the padded rows, made lazily
 
@@ -289,21 +292,25 @@ class ConditionedEstimator:
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state, _trees={}, _x2=None)
 
-    def fit(self, records: Records, k: int | None = None, prior: float = 1.0):
+    def fit(self, records: Records, k: int | None = None, prior: float | None = None):
         """Learn from `records` (every label needs a row) and return self. `k` None chooses
-        each entry's k from K_GRID (capped by its rows − 1) by the leave-one-out Brier score
-        of P̂ against ``met``, ties to the larger k; an int fixes it (capped likewise)."""
+        each entry's k from K_GRID (capped by its rows − 1), and `prior` None its prior
+        from PRIOR_GRID, together, by the leave-one-out Brier score of P̂ against ``met``
+        (ties to the larger k, then the larger prior: the smoother); a number fixes it."""
         if not isinstance(records, Records):
             raise EstimatesError(f"fit needs Records, not {type(records).__name__}.")
         if k is not None and (isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 1):
             raise EstimatesError(f"k must be a positive integer or None, not {k!r}.")
-        if isinstance(prior, bool) or not isinstance(prior, int | float) or not 0 <= prior < 1e9:
-            raise EstimatesError(f"prior must be a finite number >= 0, not {prior!r}.")
+        if prior is not None and (
+            isinstance(prior, bool) or not isinstance(prior, int | float) or not 0 <= prior < 1e9
+        ):
+            raise EstimatesError(f"prior must be a finite number >= 0 or None, not {prior!r}.")
         rows = [records.rows_of(label) for label in records.labels]
         if empty := [lab for lab, r in zip(records.labels, rows, strict=True) if not r.size]:
             raise EstimatesError(f"entry {empty[0]!r} has no walkout records to fit.")
         self.__init__()
-        self.prior, self.labels = float(prior), records.labels
+        self.labels = records.labels
+        priors = PRIOR_GRID if prior is None else (float(prior),)
         self._lo, self._span = records.q_lo, records.q_hi - records.q_lo
         x = _scaled(records.q_start.astype(float), records.q_goal.astype(float),
                     self._lo, self._span)  # fmt: skip
@@ -315,31 +322,34 @@ class ConditionedEstimator:
             self._x[i, : r.size], self._s[i, : r.size] = x[r], records.score[r]
             self.p_bar[label], self.n[label] = float(records.score[r].mean()), int(r.size)
             grid = sorted({min(g, max(r.size - 1, 1)) for g in ([k] if k else K_GRID)})
-            self.k[label], self.loo_brier[label] = self._choose(i, grid, records.met[r])
+            choice = self._choose(i, grid, priors, records.met[r])
+            self.k[label], self.prior[label], self.loo_brier[label] = choice
         self._k = np.array([self.k[lab] for lab in self.labels])
         self._p = np.array([self.p_bar[lab] for lab in self.labels])
+        self._m0 = np.array([self.prior[lab] for lab in self.labels])
         return self
 
-    def _choose(self, i: int, grid: list[int], met: np.ndarray) -> tuple[int, float | None]:
-        """(k, its leave-one-out Brier score) of the best k in `grid` for entry i, ties to
-        the larger k."""
+    def _choose(self, i: int, grid: list[int], priors, met: np.ndarray) -> tuple:
+        """(k, prior, their leave-one-out Brier score) of the best pair in `grid` × `priors`
+        for entry i, ties to the larger k, then the larger prior."""
         m = met.size
         if m < 2:
-            return 1, None
+            return 1, priors[-1], None
         s = self._s[i, :m]
         d, idx = self._tree(i).query(self._x[i, :m], k=grid[-1] + 1)
         d, idx = d.reshape(m, -1), idx.reshape(m, -1)
         is_self = idx == np.arange(m)[:, None]
         p_bar = (s.sum() - s) / (m - 1)  # each row's p̄ without itself
-        best = (grid[0], np.inf)
+        best = (grid[0], priors[0], np.inf)
         for k in grid:
             drop = is_self[:, : k + 1].copy()
             drop[~drop.any(axis=1), -1] = True  # self hidden among > k duplicates: drop one
             keep = ~drop
             dk, sk = d[:, : k + 1][keep].reshape(m, k), s[idx[:, : k + 1][keep].reshape(m, k)]
-            brier = float(np.mean((_kernel_mean(dk**2, sk, p_bar, self.prior) - met) ** 2))
-            if brier <= best[1]:
-                best = (k, brier)
+            for m0 in priors:
+                brier = float(np.mean((_kernel_mean(dk**2, sk, p_bar, m0) - met) ** 2))
+                if brier <= best[2]:
+                    best = (k, m0, brier)
         return best
 
     def _tree(self, i: int) -> cKDTree:
@@ -370,7 +380,7 @@ class ConditionedEstimator:
         i, k = self.labels.index(label), self.k[label]
         d, idx = self._tree(i).query(x, k=k)
         d, idx = d.reshape(-1, k), idx.reshape(-1, k)
-        return _kernel_mean(d**2, self._s[i][idx], self.p_bar[label], self.prior)
+        return _kernel_mean(d**2, self._s[i][idx], self.p_bar[label], self.prior[label])
 
     def _one(self, x: np.ndarray) -> dict[str, float]:
         """Every entry's P̂ at the features x (2n,), by brute force over the padded stack
@@ -383,7 +393,7 @@ class ConditionedEstimator:
         h2 = h2[:, None]
         near, w = d2 <= h2, np.zeros_like(d2)
         w[near] = np.exp(((-0.5 / np.where(h2 > 0.0, h2, 1.0)) * d2)[near])  # the few near only
-        p = (np.sum(w * self._s, axis=1) + self.prior * self._p) / (w.sum(axis=1) + self.prior)
+        p = (np.sum(w * self._s, axis=1) + self._m0 * self._p) / (w.sum(axis=1) + self._m0)
         return dict(zip(self.labels, p.tolist(), strict=True))
 
     def predict(self, label: str, q_start, q_goal) -> float:
@@ -419,9 +429,10 @@ class ConditionedEstimator:
         return best, p[best]
 
     def summary(self) -> dict:
-        """JSON data: per label its rows n, chosen k, leave-one-out Brier and p̄; the prior."""
-        return {"prior": self.prior, "entries": {
-            lab: {"n": self.n[lab], "k": self.k[lab], "loo_brier": self.loo_brier[lab],
+        """JSON data: per label its rows n, chosen k and prior, leave-one-out Brier and p̄."""
+        return {"entries": {
+            lab: {"n": self.n[lab], "k": self.k[lab], "prior": self.prior[lab],
+                  "loo_brier": self.loo_brier[lab],
                   "p_bar": self.p_bar[lab]} for lab in self.labels}}  # fmt: skip
 
 
