@@ -8,8 +8,9 @@ a Gaussian kernel, and shrinks the average towards the entry's global mean p̄ (
 averaged P̂) with the weight of `prior` walkouts; k and the prior are chosen per entry by
 the leave-one-out Brier score, so an entry whose outcomes the state barely predicts keeps
 near its global P̂ (a large prior). The bandwidth adapts to the k-th neighbour, so every
-weight is in [e^−½, 1] wherever the state lies: far from the data the prior does not grow. :func:`calibration` measures how well
-predictions match outcomes (`Records` keeps the walkouts, as one compact .npz file).
+weight is in [e^−½, 1] wherever the state lies: far from the data the prior does not grow.
+:func:`calibration` measures how well predictions match outcomes (`Records` keeps the
+walkouts, as one compact .npz file).
 """
 
 from __future__ import annotations

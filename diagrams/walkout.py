@@ -693,18 +693,26 @@ class WalkoutWorker:
             and not isinstance(entry, Chain)
         ):
             raise ControllerError("a path is a list, recorded by dynamic walkouts of a composition")
+
+        def body(q_start, q_goal, X_WT):
+            stages = self.stages_of(entry)
+            if len(stages) == 1:
+                return self._run_one(stages[0], q_start, q_goal, X_WT, path)[0], None
+            progress, trace = self.run_stages(_in_turn(stages), q_start, q_goal, X_WT)
+            return progress, tuple(label for label, _ in trace)
+
+        return self._walkout(label, index, wseed, start, body)
+
+    def _walkout(self, label: str, index: int, wseed: int, start, body) -> WalkoutResult:
+        """One walkout's result: from `start` (None: sampled from `wseed`), `body(q_start,
+        q_goal, X_WT)` gives (Progress, the stages that ran or None). A fault is a failed
+        result; a bug raises with the walkout named in a note (`run`)."""
         started, state = time.perf_counter(), None
         try:
-            stages = self.stages_of(entry)
             q_start, q_goal, X_WT = start or self.sample(np.random.default_rng(wseed))
             state = (q_start, q_goal)
             self.kinematics.check_reachable(self.site_pose(q_goal).translation(), self.X_GF)
-            ran = None
-            if len(stages) == 1:
-                progress = self._run_one(stages[0], q_start, q_goal, X_WT, path)[0]
-            else:
-                progress, trace = self.run_stages(_in_turn(stages), q_start, q_goal, X_WT)
-                ran = tuple(label for label, _ in trace)
+            progress, ran = body(q_start, q_goal, X_WT)
             return WalkoutResult(
                 label, index, wseed, _outcome(progress), progress.phi_start, progress.phi,
                 progress.updates, time.perf_counter() - started, None, *_state(state), ran,
@@ -727,12 +735,8 @@ class WalkoutWorker:
         chains, excluding each one that failed, at most `policy.switches` times; T updates
         in all. Its label is `RECOVERY`; `stages` records the stages that ran."""
         index, seed = _index_and_seed(index, seed)
-        wseed = walkout_seed(seed, PAIRED, index)
-        started, state = time.perf_counter(), None
-        try:
-            q_start, q_goal, X_WT = self.sample(np.random.default_rng(wseed))
-            state = (q_start, q_goal)
-            self.kinematics.check_reachable(self.site_pose(q_goal).translation(), self.X_GF)
+
+        def body(q_start, q_goal, X_WT):
             queue, failed, chosen = [], [], []
 
             def next_stage(q, trace):
@@ -743,26 +747,16 @@ class WalkoutWorker:
                         return None
                     failed.append(chosen[-1])
                 labels = policy.compositions if not trace else policy.entries
-                label = policy.select(q, q_goal, labels, failed)
+                if (label := policy.select(q, q_goal, labels, failed)) is None:
+                    return None
                 chosen.append(label)
                 queue.extend(self.stages_of(parse_entry(label)))
                 return queue.pop(0)
 
             progress, trace = self.run_stages(next_stage, q_start, q_goal, X_WT)
-            return WalkoutResult(
-                RECOVERY, index, wseed, _outcome(progress), progress.phi_start, progress.phi,
-                progress.updates, time.perf_counter() - started, None, *_state(state),
-                tuple(label for label, _ in trace),
-            )  # fmt: skip
-        except Exception as e:
-            if not is_walkout_fault(e):
-                e.add_note(f"in recovery walkout {index} (walkout seed {wseed})")
-                raise
-            error = f"{type(e).__name__}: {e}".splitlines()[0]
-            return WalkoutResult(
-                RECOVERY, index, wseed, Outcome.FAILED, math.nan, math.nan, 0,
-                time.perf_counter() - started, error, *_state(state),
-            )  # fmt: skip
+            return progress, tuple(label for label, _ in trace)
+
+        return self._walkout(RECOVERY, index, walkout_seed(seed, PAIRED, index), None, body)
 
     def stages_of(self, entry) -> tuple[Composition, ...]:
         """The compositions `entry` runs, checked: a composition of the action's controllers,
