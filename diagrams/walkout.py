@@ -523,11 +523,13 @@ class WalkoutWorker:
             isinstance(n, str) and isinstance(c, Controller) for n, c in self.controllers.items()
         ):
             raise ControllerError("a walkout's controllers map names to Controllers")
-        self.allowed = tuple(self.controllers)
-        # The action's escape (`CausalGraph.escape`): run alone, as a recovery chain's stage.
-        self.escape = None if controllers_given else self.basis.escape_of(config.action)
-        if self.escape is not None:
-            self.controllers.update(controllers_from_basis(self.basis, [self.escape]))
+        # The action's escape (`CausalGraph.escape`): run alone, as a recovery chain's stage;
+        # the basis's own unless `controllers` replaces the action's (then only if named).
+        escape = self.basis.escape_of(config.action)
+        if escape is not None and not controllers_given:
+            self.controllers.update(controllers_from_basis(self.basis, [escape]))
+        self.escape = escape if escape in self.controllers else None
+        self.allowed = tuple(n for n in self.controllers if n != self.escape)
         self.kinematics = ArmKinematics(config.robot, config.arm)
         self._checker = WalkoutDiagram(config, self.task)
         self._checker_context = self._checker.CreateDefaultContext()
@@ -692,7 +694,9 @@ class WalkoutWorker:
             and self.config.fidelity == "dynamic"
             and not isinstance(entry, Chain)
         ):
-            raise ControllerError("a path is a list, recorded by dynamic walkouts of a composition")
+            raise ControllerError(
+                "a path is a list, recorded by dynamic walkouts only (not chains)"
+            )
 
         def body(q_start, q_goal, X_WT):
             stages = self.stages_of(entry)
