@@ -696,6 +696,11 @@ def _add_assemble(sub) -> None:
     )  # fmt: skip
     p.add_argument("--method", choices=METHODS, default="estimates", help="composition selection")
     p.add_argument(
+        "--train", type=_path, action="append", metavar="FILE",
+        help="with --method conditioned: training records (`ccb estimate --records`, dynamic "
+        "walkouts; repeatable; default: the shipped ones from ready starts)",
+    )  # fmt: skip
+    p.add_argument(
         "--retry", choices=RETRIES, help="after a failed connect (default: the scenario's, same)"
     )
     p.add_argument("--scenario", type=_path, help="scenario YAML of every trial (seed: per trial)")
@@ -740,8 +745,8 @@ def _run_assemble(args) -> dict:
 
     report = run_trials(
         args.furniture, args.trials, args.seed, estimates_paths=args.estimates,
-        method=args.method, retry=args.retry, record=args.record, results=results,
-        resume=args.resume, progress=not args.quiet, on_trial=line, bump=args.bump,
+        method=args.method, train=args.train or (), retry=args.retry, record=args.record,
+        results=results, resume=args.resume, progress=not args.quiet, on_trial=line, bump=args.bump,
         furniture_path=args.furniture_path or (), basis=_basis(args), scenario=args.scenario,
         robot=args.robot, arm=args.arm, meshcat=meshcat, realtime_rate=rate,
     )  # fmt: skip

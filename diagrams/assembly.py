@@ -277,7 +277,10 @@ def run_trial(
 
     `method` "estimates" selects by a lookup in `estimates` ({action: EstimateTable});
     "online" by walkouts from the current state at each connect (`OnlineSelector`;
-    `estimates` is unused). `faults` are injected as the supervisor's events reach them
+    `estimates` is unused); "conditioned" by the state-conditioned P̂ at every connect
+    attempt, among the compositions and the recovery chains (`ConditionedSelector`;
+    `estimates` is `fit_conditioned`'s {action: Trained}, None: fitted on the shipped
+    records; `ccb.diagrams.selection`). `faults` are injected as the supervisor's events reach them
     (see `Fault`). `meshcat`: a pydrake Meshcat (e.g. `StartMeshcat()`) to show the trial
     in live, or None; `realtime_rate`: the Simulator's target realtime rate (None: 1.0 with
     a Meshcat, else as fast as possible). `on_event(event)`, if given, is called with each
@@ -290,16 +293,23 @@ def run_trial(
     spec = load_furniture(scenario.furniture, scenario.furniture_path)
     plan = pddl_plan(spec, basis=basis)
     selector, lookup_s = None, {}
+    connects = sorted({a.name for a in plan.actions} & set(basis.connect_actions))
     if method == "online":
         selector = OnlineSelector(scenario, spec, basis, plan)
-        ranked = {
-            a: [(c, None) for c in basis.action_space(a)]
-            for a in sorted({a.name for a in plan.actions} & set(basis.connect_actions))
-        }
+    elif method == "conditioned":
+        from ccb.diagrams.selection import ConditionedSelector, fit_conditioned
+
+        if estimates is None:
+            estimates = fit_conditioned(basis, connects, robot=scenario.robot_arm())
+        selector = ConditionedSelector(scenario, spec, basis, plan, estimates)
     elif method == "estimates":
         ranked, lookup_s = rank_compositions(basis, plan, estimates)
     else:
-        raise ExecutionError(f"unknown selection method {method!r}; use estimates or online")
+        raise ExecutionError(
+            f"unknown selection method {method!r}; use estimates, online or conditioned"
+        )
+    if selector is not None:  # every composition may be chosen: each gets a slot
+        ranked = {a: [(c, None) for c in basis.action_space(a)] for a in connects}
     drawn_in = viewer(meshcat, record)
     diagram = build_assembly_diagram(scenario, plan, ranked, basis, drawn_in, selector)
     context = diagram.CreateDefaultContext()
@@ -333,6 +343,10 @@ def run_trial(
                 fault.apply(diagram, simulator.get_mutable_context())
                 pending.remove((fault, match))
                 applied.append({**asdict(fault), "t": round(context.get_time(), 3)})
+        # After the faults: a selection of every attempt reads the arm they left (a bump at
+        # the compose step's start lands after the update that started it).
+        if supervisor.reselects:
+            supervisor.select_pending(simulator.get_mutable_context())
     execution_s = time.perf_counter() - started
     state = supervisor.state(context)
     connects = [asdict(c) for c in state.connects]

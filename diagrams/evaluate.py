@@ -243,8 +243,18 @@ def run_evaluate(
 def _training(r: EvaluateRequest, basis, config, labels) -> tuple[Records, str]:
     """The training records (merged) and their sha256, checked against the run: its action,
     robot, basis and fidelity."""
-    robot = config.robot_arm
     paths = [Path(p) for p in r.train] or [default_records_path(r.action)]
+    return load_training(paths, r.action, config.robot_arm, basis, config.fidelity, labels, r.seed)
+
+
+def load_training(
+    paths, action: str, robot: str, basis, fidelity: str, labels, own_seed: int | None = None
+) -> tuple[Records, str]:
+    """The training records files `paths` merged, and their sha256, checked against a run:
+    its `action`, `robot` ("<robot>/<arm>"), basis and `fidelity`, with walkouts of every
+    one of `labels`; records of a paired run of seed `own_seed` (an evaluation's own pairs)
+    are refused. EstimatesError in one sentence otherwise."""
+    paths = [Path(p) for p in paths]
     parts, digest = [], hashlib.sha256()
     for path in paths:
         if not path.is_file():
@@ -253,9 +263,9 @@ def _training(r: EvaluateRequest, basis, config, labels) -> tuple[Records, str]:
             )
         part = Records.load(path)
         meta = part.meta
-        if meta.get("action") != r.action:
+        if meta.get("action") != action:
             raise EstimatesError(
-                f"training records {path} are of '{meta.get('action')}', not '{r.action}'."
+                f"training records {path} are of '{meta.get('action')}', not '{action}'."
             )
         if meta.get("robot") != robot:
             raise EstimatesError(
@@ -265,14 +275,14 @@ def _training(r: EvaluateRequest, basis, config, labels) -> tuple[Records, str]:
             raise EstimatesError(
                 f"training records {path} were made for another basis; re-run them."
             )
-        if meta.get("fidelity") != config.fidelity:
+        if meta.get("fidelity") != fidelity:
             raise EstimatesError(
                 f"training records {path} are of {meta.get('fidelity')} walkouts, not "
-                f"{config.fidelity} ones."
+                f"{fidelity} ones."
             )
-        if meta.get("paired") and meta.get("seed") == r.seed:
+        if own_seed is not None and meta.get("paired") and meta.get("seed") == own_seed:
             raise EstimatesError(
-                f"training records {path} are this evaluation's own pairs (seed {r.seed}); "
+                f"training records {path} are this evaluation's own pairs (seed {own_seed}); "
                 "choose another seed."
             )
         parts.append(part)

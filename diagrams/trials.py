@@ -30,10 +30,11 @@ from ccb.errors import ExecutionError, ScenarioError
 from ccb.io import RunLog, check_outputs
 from ccb.pddl import plan as pddl_plan
 
-METHODS = ("estimates", "online")
+METHODS = ("estimates", "online", "conditioned")
 RETRIES = ("same", "next")
 MAX_TRIALS = 100_000  # far above any real run (the paper ran 10 and 6)
-RESULTS_FORMAT = "ccb-assembly-trials/4"  # 2: run ids; 3: the furniture; 4: the robot
+RESULTS_FORMAT = "ccb-assembly-trials/5"  # 2: run ids; 3: the furniture; 4: the robot;
+# 5: the training records (conditioned), each attempt's p̂ and escape
 
 
 def run_trials(
@@ -43,6 +44,7 @@ def run_trials(
     *,
     estimates_paths: Iterable[str | os.PathLike] = (),
     method: str = "estimates",
+    train: Iterable[str | os.PathLike] = (),
     retry: str | None = None,
     record: str | os.PathLike | None = None,
     results: Path | None = None,
@@ -70,7 +72,11 @@ def run_trials(
     `estimates_paths`: estimate tables (else the shipped ones), checked against the basis.
     `method`: "estimates" selects each connect action's composition by a lookup in them;
     "online" by walkouts of every composition from the current state, at each connect
-    (`ccb.diagrams.assembly.OnlineSelector`). `bump` [rad]: as each connect action's first
+    (`ccb.diagrams.assembly.OnlineSelector`); "conditioned" by the state-conditioned P̂ of
+    the compositions and recovery chains at every connect attempt, less the entries that
+    failed in the action (`ccb.diagrams.selection`), fitted once for the run on the
+    training records `train` (`ccb estimate --records`, dynamic walkouts; default: the
+    shipped ones from ready starts), whatever `retry`. `bump` [rad]: as each connect action's first
     composition starts, every arm joint is turned by U[-bump, bump] (seeded by the trial and
     the action): the walkouts' `ready` start distribution with that noise, to measure
     calibration against `ccb estimate --starts ready --ready-noise bump`. `retry`: after a
@@ -108,7 +114,7 @@ def run_trials(
     basis = basis or default_basis()
     plan = pddl_plan(spec, basis=basis)
     actions = sorted({c.action for c in spec.connections})
-    estimates = _selection(method, basis, actions, estimates_paths, on_arm)
+    estimates = _selection(method, basis, actions, estimates_paths, on_arm, train)
     base.supervisor = replace(base.supervisor, retry=retry)
 
     header = {
@@ -123,7 +129,12 @@ def run_trials(
         "basis_hash": basis.hash,
         "robot": {"arm": on_arm, "sha256": on.fingerprint},
         "scenario": _scenario_record(base),
-        "estimates": {a: _fingerprint(estimates[a]) for a in actions} if estimates else None,
+        "estimates": (
+            {a: _fingerprint(estimates[a]) for a in actions}
+            if estimates and method == "estimates"
+            else None
+        ),
+        "train": {a: estimates[a].sha256 for a in actions} if method == "conditioned" else None,
     }
     seeds = [seed + k for k in range(trials)]
     done: dict[int, dict] = {}
@@ -174,7 +185,14 @@ def run_trials(
         if log is not None:
             log.close()
     rows = [done[s] for s in seeds]
-    return {"furniture": spec.name, "trials": rows, "summary": summarize(rows)}
+    report = {"furniture": spec.name, "trials": rows, "summary": summarize(rows)}
+    if method == "conditioned":  # what the selection learnt from
+        report["train"] = {
+            a: {"files": list(t.files), "sha256": t.sha256, "rows": t.rows,
+                "estimator": t.estimator.summary()}
+            for a, t in estimates.items()
+        }  # fmt: skip
+    return report
 
 
 class _StepsBar:
@@ -210,7 +228,14 @@ def _check_int(name: str, value, low: int) -> None:
 
 
 def _bumps(basis, plan, bump: float, seed: int) -> list:
-    """One seeded bump per connect action, as its first composition starts."""
+    """One seeded bump per connect action, as its first composition starts.
+
+    The assembly loop sees the compose step's start only after the update that started it,
+    so the bump lands after it: a composition selected and started there (estimates,
+    online) has made its first update from the arm before the bump, and its command, which
+    integrates on the commanded configuration, does not follow it, so the arm's PD pulls
+    most of the bump back within a few periods. Conditioned selection selects after it, from
+    the bumped arm, and its entry starts there (`Supervisor.select_pending`)."""
     from ccb.diagrams.assembly import Fault
 
     if bump == 0.0:
@@ -221,13 +246,27 @@ def _bumps(basis, plan, bump: float, seed: int) -> list:
     ]
 
 
-def _selection(method: str, basis, actions: list[str], paths, robot: str) -> dict | None:
-    """What run_trial selects compositions with: the estimate tables by action, made on
-    `robot` ("<robot>/<arm>"; None for online selection, which needs none)."""
+def _selection(method: str, basis, actions: list[str], paths, robot: str, train=()) -> dict | None:
+    """What run_trial selects compositions with, made on `robot` ("<robot>/<arm>"): the
+    estimate tables by action; for conditioned selection the estimators fitted on the
+    training records `train` (`fit_conditioned`); None for online selection."""
+    if isinstance(train, str | os.PathLike):
+        raise ExecutionError("train takes a list of training records files, not one path")
+    train = list(train)
+    if train and method != "conditioned":
+        raise ExecutionError("training records (--train) are for --method conditioned only")
     if method == "online":
         if paths:
             raise ExecutionError("online selection runs walkouts; it takes no --estimates")
         return None
+    if method == "conditioned":
+        if paths:
+            raise ExecutionError(
+                "conditioned selection learns from --train records; it takes no --estimates"
+            )
+        from ccb.diagrams.selection import fit_conditioned
+
+        return fit_conditioned(basis, actions, train, robot)
     from ccb.estimates import load_estimates
 
     return load_estimates(basis, actions, paths, robot=robot)

@@ -21,6 +21,7 @@ class EventKind(Enum):
     STEP = "step"  # a step of the action starts: `step`
     RETREAT = "retreat"  # the gripper backs off after a connect action
     NO_IK = "no IK solution"  # a move goes by the pose controller instead
+    ESCAPE = "escape"  # a recovery chain's escape starts, or is skipped for `reason`
     NOT_CONVERGED = "did not converge"  # a move ended on bad progress or its time-out: `step`
     LEFT_HAND = "left the hand"  # the held `part` is no longer at the fingers
     CLOSED_ON_NOTHING = "closed on nothing"  # the grasp of `part` closed with no part there
@@ -40,7 +41,7 @@ class Event:
     step: Step | None = None  # STEP, NOT_CONVERGED
     part: str = ""
     target: str = ""
-    reason: str = ""  # CONNECT_FAILED, TRIAL_FAILED
+    reason: str = ""  # CONNECT_FAILED, TRIAL_FAILED, ESCAPE (skipped)
 
     @property
     def text(self) -> str:
@@ -51,6 +52,9 @@ class Event:
                 return f"{self.action} {self.step.text}"
             case k.NO_IK:
                 return "no IK solution: moving by the pose controller"
+            case k.ESCAPE:
+                why = f" skipped: {self.reason}" if self.reason else " to the ready pose"
+                return f"escape{why}"
             case k.NOT_CONVERGED:
                 return f"{self.step.text} did not converge"
             case k.LEFT_HAND:
@@ -67,7 +71,9 @@ class Event:
 
 @dataclass
 class ConnectRecord:
-    """One connect action of a trial, with its attempts."""
+    """One connect action of a trial, with its attempts: `composition` and `p_hat` are the
+    first attempt's entry (a composition's label, or a recovery chain's, "escape → c") and
+    its p̂; each attempt records its own (`Connect`)."""
 
     action: str
     part: str
@@ -75,7 +81,8 @@ class ConnectRecord:
     composition: str
     p_hat: float | None
     attempts: list = field(default_factory=list)
-    selection_s: float | None = None  # [s] choosing the composition (online: its walkouts)
+    selection_s: float | None = None  # [s] choosing the composition (online: its walkouts;
+    # conditioned: every attempt's selection)
 
 
 _WHEN = re.compile(r"\s*(?:(\([^()]*\)))?\s*(.*?)\s*\Z", re.DOTALL)

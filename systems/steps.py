@@ -15,9 +15,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 from pydrake.math import RigidTransform
 
-from ccb.composition import Composition
+from ccb.composition import Chain, Composition
 from ccb.connection import CCB, check_connection
 from ccb.controllers import FrameGoal, GoalRequest, goals_for
+from ccb.errors import ControllerError
 from ccb.systems.events import ConnectRecord, EventKind
 
 if TYPE_CHECKING:
@@ -192,12 +193,27 @@ def move_to(sup, context, s, goal: FrameGoal, X_GF: RigidTransform, q, straight=
 
 
 class Compose(StepHandler):
-    """`compose`: the selected composition drives the held part's site onto the target's."""
+    """`compose`: the selected composition drives the held part's site onto the target's.
+
+    With a selector that selects at every attempt (`Supervisor.reselects`), the entry may be
+    a chain `escape → c`: its stages run in turn within `compose_updates` in all, as its
+    walkouts do within T (`WalkoutWorker.run_stages`). The escape is a joint-space move, by
+    the supervisor's joint slot, to the escape controller's goal (`ReadyController`: the
+    held site `distance` above its goal, by the arm's IK near where the arm is), skipped
+    when no IK reaches it; a composition that meets its objectives ends the step, and one
+    that does not goes on to the next stage, if any."""
 
     def start(self, sup, context, s, action, step, q) -> None:
         """Select the composition (online at the action's first attempt, with a selector;
         else the ranking's best, or with retry "next" the next), set its goals and slot,
-        and at the first attempt open the action's ConnectRecord."""
+        and at the first attempt open the action's ConnectRecord. A selector of every
+        attempt selects later, from the arm where the entry starts (`select`): until then
+        the arm holds where it is."""
+        s.escape, s.stages, s.escaping = None, (), False
+        if sup.reselects:
+            s.selecting, s.waypoints = True, []
+            s.slot, s.X_GF, s.goals = sup.slots[JOINT], RigidTransform(), {"joint": np.array(q)}
+            return
         c = sup.connection(action)
         X_WT = sup.frame(c.target, c.target_site)
         selection_s = None
@@ -205,12 +221,8 @@ class Compose(StepHandler):
             ranked, selection_s = sup.selector(action, q, X_WT)
             s.ranked = {**s.ranked, str(action): ranked}  # new: the state is copied shallowly
         composition, p_hat = sup.composition_for(s, action)
-        s.slot = sup.slots[composition]
-        s.X_GF = sup.site_in_gripper(c.part, c.part_site)
-        kin = sup.kinematics
-        request = GoalRequest(FrameGoal(X_WT.GetAsMatrix4(), c.angles), q, kin.q_lo, kin.q_hi)
-        controllers = {name: sup.controller(name) for name in composition.priority}
-        s.goals, s.compose_updates = goals_for(controllers, request), 0
+        s.entry, s.compose_budget = (composition.label, p_hat), sup.settings.compose_updates
+        self._compose(sup, s, action, composition, q)
         s.start_error = ready_error(sup, X_WT, s.X_GF, c.angles)
         if s.attempt == 0:  # the first attempt of this connect action
             s.connects.append(
@@ -219,14 +231,106 @@ class Compose(StepHandler):
                 )
             )
 
+    def select(self, sup, context, s, action, q) -> None:
+        """Rank the action's entries at arm angles q [rad] (`sup.selector`), take the best
+        that has not failed in this action (all have: the best), record it (the action's
+        ConnectRecord opens at its first attempt; later ones add their selection time) and
+        start its first stage."""
+        c = sup.connection(action)
+        X_WT = sup.frame(c.target, c.target_site)
+        ranked, seconds = sup.selector(action, q, X_WT)
+        record = s.connects[-1] if s.attempt > 0 else None
+        failed = {a["composition"] for a in record.attempts} if record is not None else set()
+        entry, p_hat = ([(e, p) for e, p in ranked if e.label not in failed] or ranked)[0]
+        s.selecting, s.entry = False, (entry.label, p_hat)
+        s.stages = entry.stages if isinstance(entry, Chain) else (entry,)
+        s.compose_budget = sup.settings.compose_updates
+        s.start_error = ready_error(sup, X_WT, sup.site_in_gripper(c.part, c.part_site), c.angles)
+        if record is None:
+            s.connects.append(
+                ConnectRecord(str(action), c.part, c.target, entry.label, p_hat, [], seconds)
+            )
+        else:
+            record.selection_s = (record.selection_s or 0.0) + seconds
+        self._next_stage(sup, context, s, action, q)
+
+    def _next_stage(self, sup, context, s, action, q) -> None:
+        """Start the first of `s.stages` from arm angles q [rad]: the escape, or a
+        composition."""
+        stage, s.stages = s.stages[0], s.stages[1:]
+        s.step_id += 1  # restart the slot
+        s.escaping = sup.is_escape(action, stage)
+        if not s.escaping:
+            self._compose(sup, s, action, stage, q)
+            return
+        try:
+            goal = escape_goal(sup, action, q)
+        except ControllerError:  # no IK reaches the ready pose: on without it, as walkouts do
+            s.escape, s.escaping = {"ran": False, "met": False, "updates": 0}, False
+            sup.log(context, s, EventKind.ESCAPE, reason="no IK solution reaches the ready pose")
+            self._next_stage(sup, context, s, action, q)
+            return
+        sup.log(context, s, EventKind.ESCAPE)
+        s.slot, s.X_GF, s.goals = sup.slots[JOINT], RigidTransform(), {"joint": goal}
+
+    def _compose(self, sup, s, action, composition: Composition, q) -> None:
+        """Drive the held site onto the target's by `composition`, from arm angles q [rad]."""
+        c = sup.connection(action)
+        X_WT = sup.frame(c.target, c.target_site)
+        s.slot = sup.slots[composition]
+        s.X_GF = sup.site_in_gripper(c.part, c.part_site)
+        kin = sup.kinematics
+        request = GoalRequest(FrameGoal(X_WT.GetAsMatrix4(), c.angles), q, kin.q_lo, kin.q_hi)
+        controllers = {name: sup.controller(name) for name in composition.priority}
+        s.goals, s.compose_updates = goals_for(controllers, request), 0
+
     def poll(self, sup, context, s, action, step, elapsed, q) -> Outcome:
         """Done when the composition meets its objectives, on bad progress, or after
-        `compose_updates` updates (recorded for the connect attempt)."""
+        `compose_updates` updates (recorded for the connect attempt). A chain's escape ends
+        likewise, or within the escape controller's tolerance of its goal, and its next
+        stage starts with the updates left; so does a composition that is not its last."""
+        if s.selecting:
+            self.select(sup, context, s, action, q)
+            return Outcome.RUNNING
+        if s.stale:  # selected between updates: the slot has not updated since
+            s.stale = False
+            return Outcome.RUNNING
         status = sup.status(context, s.slot)
-        if status.met or status.bad_progress or status.updates >= sup.settings.compose_updates:
-            s.compose_updates = int(status.updates)
-            return Outcome.DONE
-        return Outcome.RUNNING
+        met = bool(status.met)
+        if s.escaping:  # met also within the escape controller's own tolerance
+            tolerance = sup.controller(sup.escape_of(action)).tolerance
+            met = met or float(np.max(np.abs(q - s.goals["joint"]))) <= tolerance
+        if not (met or status.bad_progress or status.updates >= s.compose_budget):
+            return Outcome.RUNNING
+        updates, escaped = int(status.updates), s.escaping
+        if escaped:
+            s.escape, s.escaping = {"ran": True, "met": met, "updates": updates}, False
+        s.compose_budget -= updates
+        if s.stages and s.compose_budget > 0 and (escaped or not met):
+            self._next_stage(sup, context, s, action, q)  # a met composition ends the entry
+            return Outcome.RUNNING
+        s.compose_updates = 0 if escaped else updates  # the connect's composition's updates
+        return Outcome.DONE
+
+
+def escape_goal(sup, action, q) -> np.ndarray:
+    """The escape controller's goal [rad] (`ReadyController.goal`): the held site raised
+    along its goal's z axis, by the supervisor's IK (of the gripper pose, composed with the
+    site in the gripper), seeded at arm angles q [rad]; the goal is the target site at the
+    allowed rotation nearest the held site's. ControllerError when no IK reaches it."""
+    c = sup.connection(action)
+    X_GF = sup.site_in_gripper(c.part, c.part_site)
+    X_FG = X_GF.inverse()
+    X_WT = sup.frame(c.target, c.target_site)
+    R_WF = sup.gripper().multiply(X_GF).rotation().matrix()
+    site = FrameGoal(FrameGoal(X_WT.GetAsMatrix4(), c.angles).nearest(R_WF), c.angles)
+    kin = sup.kinematics
+
+    def ik(X_WF, seed):
+        return kin.solve_ik(RigidTransform(X_WF).multiply(X_FG), seed)
+
+    request = GoalRequest(site, q, kin.q_lo, kin.q_hi, ik=ik)
+    return sup.controller(sup.escape_of(action)).goal(request)
 
 
 def ready_error(sup, X_WT: RigidTransform, X_GF: RigidTransform, angles) -> tuple:
@@ -257,11 +361,13 @@ class Connect(StepHandler):
             CCB,
         )
         record = s.connects[-1]
-        composition, _ = sup.composition_for(s, action)
+        label, p_hat = s.entry
         record.attempts.append(
             {
                 "success": bool(check.passed),
-                "composition": composition.label,
+                "composition": label,  # the entry: a composition, or a chain "escape → c"
+                "p_hat": p_hat,  # its p̂ (conditioned: at the state the attempt started from)
+                "escape": s.escape,  # a chain's escape stage, or None
                 "distance_m": float(check.distance),
                 "reason": check.reason,
                 "updates": s.compose_updates,

@@ -107,6 +107,13 @@ class SupervisorState:
     start_error: tuple = (0.0, 0.0)  # ([m], [rad]) off the ready pose as compose starts
     compose_updates: int = 0  # controller updates the last compose step ran
     ranked: dict = field(default_factory=dict)  # str(action) -> online ranking, best first
+    selecting: bool = False  # a compose step waits for its selection (`Supervisor.select_pending`)
+    entry: tuple = ("", None)  # (label, p̂) of the running connect attempt's entry
+    stages: tuple = ()  # the entry's stages (Compositions) still to run after the current one
+    stale: bool = False  # the slot's status is its last run's until it updates (skip a poll)
+    escape: dict | None = None  # the attempt's escape stage ({"ran", "met", "updates"}), or None
+    escaping: bool = False  # the running stage is the escape
+    compose_budget: int = 0  # the updates the compose step's stages have left
     carry_z: float = 0.0  # [m] the gripper's height, at least, while carrying (world z)
     failure: str = ""
     events: list = field(default_factory=list)  # Events, the trial's log
@@ -140,7 +147,11 @@ class Supervisor(LeafSystem):
         `switch_indices[slot]`: the PortSwitch input port that slot's command arrives on;
         `selector(action, q, X_WS)`: online selection at a connect action's first attempt,
         from arm angles q [rad] and the target site's pose X_WS, returning (ranked, seconds)
-        (None: `ranked`, a lookup); `period` [s]: the update period, the compositions'.
+        (None: `ranked`, a lookup). A selector whose `every_attempt` is true is called at
+        every attempt instead, from the arm where the attempt's composition starts (see
+        `select_pending`), and may rank recovery chains (`escape → c`) too: the attempt runs
+        its best entry that has not failed in this action. `period` [s]: the update period,
+        the compositions'.
 
         Each update is one transition; `CalcForcedUnrestrictedUpdate` runs one too."""
         super().__init__()
@@ -279,13 +290,29 @@ class Supervisor(LeafSystem):
         return EventStatus.Succeeded()
 
     def _update(self, context, state) -> EventStatus:
-        s = copy.copy(self._get(context))
-        s.goals, s.pickups = dict(s.goals), dict(s.pickups)
-        s.connects, s.events, s.waypoints = list(s.connects), list(s.events), list(s.waypoints)
+        s = _copied(self._get(context))
         if not s.done:
             self._advance(context, s)
         state.get_mutable_abstract_state(0).set_value(s)
         return EventStatus.Succeeded()
+
+    def select_pending(self, root_context) -> bool:
+        """Make the selection a compose step holds pending (a selector with `every_attempt`)
+        now, from the arm as it is in `root_context`, and start the selected entry; whether
+        one was pending. The assembly loop calls it between controller periods, after it
+        injects its faults: the compose step starts in an update, whose events the loop sees
+        only after it, so a fault at the step's start (a bump) lands after the start, and
+        the selection must read the arm the fault left, where the composition starts. Left
+        pending, the compose step's first poll makes it."""
+        context = self.GetMyMutableContextFromRoot(root_context)
+        s = self._get(context)
+        if s.done or s.mode is not Mode.COMPOSE or not s.selecting:
+            return False
+        s = _copied(s)
+        HANDLERS["compose"].select(self, context, s, self._plan[s.action], self._poses(context))
+        s.stale = True  # between updates: the slot restarts at the next, after the next poll
+        context.get_mutable_abstract_state(0).set_value(s)
+        return True
 
     def _advance(self, context, s: SupervisorState) -> None:
         """One transition from `s`, in place: start the action, or check the hand, then poll
@@ -423,6 +450,20 @@ class Supervisor(LeafSystem):
         return self._selector
 
     @property
+    def reselects(self) -> bool:
+        """Whether the selector selects at every connect attempt (see `__init__`)."""
+        return bool(getattr(self._selector, "every_attempt", False))
+
+    def escape_of(self, action) -> str | None:
+        """The name of connect `action`'s escape controller, or None."""
+        return self._basis.escape_of(action.name)
+
+    def is_escape(self, action, stage: Composition) -> bool:
+        """Whether `stage` of an entry of connect `action` is the action's escape move."""
+        escape = self.escape_of(action)
+        return escape is not None and stage.priority == (escape,)
+
+    @property
     def slots(self) -> dict:
         """Composition -> the slot (index) of the composition that drives it."""
         return self._slots
@@ -447,6 +488,15 @@ class Supervisor(LeafSystem):
             if not self._spec.part(part).fixed:
                 self._plant.SetFreeBodyPose(self._plant_context, body, poses[int(body.index())])
         return q
+
+
+def _copied(s: SupervisorState) -> SupervisorState:
+    """A copy of `s` to update: its mutable containers copied too (Drake's copy of the
+    abstract state is shallow)."""
+    s = copy.copy(s)
+    s.goals, s.pickups = dict(s.goals), dict(s.pickups)
+    s.connects, s.events, s.waypoints = list(s.connects), list(s.events), list(s.waypoints)
+    return s
 
 
 def _check_runnable(basis, actions) -> None:
