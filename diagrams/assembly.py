@@ -280,11 +280,11 @@ def run_trial(
     `estimates` is unused); "conditioned" by the state-conditioned P̂ at every connect
     attempt, among the compositions and the recovery chains (`ConditionedSelector`;
     `estimates` is `fit_conditioned`'s {action: Trained}, None: fitted on the shipped
-    records; `ccb.diagrams.selection`). `faults` are injected as the supervisor's events reach them
-    (see `Fault`). `meshcat`: a pydrake Meshcat (e.g. `StartMeshcat()`) to show the trial
-    in live, or None; `realtime_rate`: the Simulator's target realtime rate (None: 1.0 with
-    a Meshcat, else as fast as possible). `on_event(event)`, if given, is called with each
-    supervisor `Event` as it happens (a progress bar's hook)."""
+    records; `ccb.diagrams.selection`). `faults` are injected as the supervisor's events
+    reach them (see `Fault`). `meshcat`: a pydrake Meshcat (e.g. `StartMeshcat()`) to show
+    the trial in live, or None; `realtime_rate`: the Simulator's target realtime rate (None:
+    1.0 with a Meshcat, else as fast as possible). `on_event(event)`, if given, is called
+    with each supervisor `Event` as it happens (a progress bar's hook)."""
     from ccb.diagrams.recording import check_live, start_viewing, viewer, write_recording
     from ccb.models.furniture import load_furniture
 

@@ -74,9 +74,9 @@ def run_trials(
     "online" by walkouts of every composition from the current state, at each connect
     (`ccb.diagrams.assembly.OnlineSelector`); "conditioned" by the state-conditioned P̂ of
     the compositions and recovery chains at every connect attempt, less the entries that
-    failed in the action (`ccb.diagrams.selection`), fitted once for the run on the
-    training records `train` (`ccb estimate --records`, dynamic walkouts; default: the
-    shipped ones from ready starts), whatever `retry`. `bump` [rad]: as each connect action's first
+    failed in the action (`ccb.diagrams.selection`), fitted once for the run on the training
+    records `train` (`ccb estimate --records`, dynamic walkouts; default: the shipped ones
+    from ready starts), whatever `retry`. `bump` [rad]: as each connect action's first
     composition starts, every arm joint is turned by U[-bump, bump] (seeded by the trial and
     the action): the walkouts' `ready` start distribution with that noise, to measure
     calibration against `ccb estimate --starts ready --ready-noise bump`. `retry`: after a

@@ -209,7 +209,7 @@ class Compose(StepHandler):
         and at the first attempt open the action's ConnectRecord. A selector of every
         attempt selects later, from the arm where the entry starts (`select`): until then
         the arm holds where it is."""
-        s.escape, s.stages, s.escaping = None, (), False
+        s.escape, s.stages, s.escaping, s.stale = None, (), False, False
         if sup.reselects:
             s.selecting, s.waypoints = True, []
             s.slot, s.X_GF, s.goals = sup.slots[JOINT], RigidTransform(), {"joint": np.array(q)}

@@ -12,11 +12,14 @@ each step kind has one handler (`ccb.systems.steps`):
   `pre_grasp` (the grasp pose backed off along the approach), `grasp`, `post_grasp` (lifted),
   `ready` (the held part's site above its target site, along the target's axis);
 - `compose`: the composition selected for the action drives the held part's site onto the
-  target site (goals: the site with its allowed angles; screw: the wrist turned by θ);
+  target site (goals: the site with its allowed angles; screw: the wrist turned by θ); with
+  a selector of every attempt (conditioned selection) the entry may be a recovery chain,
+  the escape's joint move to the ready configuration and then a composition;
 - `connect`: the connection check of the IKEA environment (`ccb.connection`, our strict
   tolerances). On success it requests the connection weld (the grasp weld goes at the
   `gripper_open` after it); on failure it goes back to the action's first move and retries,
-  with the same composition or the next best.
+  with the same composition or the next best (a selector of every attempt: its best at the
+  new state of the entries that have not failed).
 
 The basis's `controller` and `action` steps have no handler: the supervisor raises a
 ValueError when one starts.
