@@ -112,8 +112,11 @@ class ConditionedSelector:
         for a in plan.actions:
             if a.name not in basis.connect_actions:
                 continue
-            if a.name not in trained:
-                raise ExecutionError(f"no conditioned estimator for action {a.name!r}")
+            if not isinstance(trained.get(a.name), Trained):
+                raise ExecutionError(
+                    f"conditioned selection of {a.name} needs its estimator from "
+                    f"fit_conditioned, not a {type(trained.get(a.name)).__name__}"
+                )
             if (a.name, a.args[0]) not in self._workers:
                 config = WalkoutConfig.from_scenario(
                     scenario, furniture, a.name, part=a.args[0], fidelity="kinematic"
