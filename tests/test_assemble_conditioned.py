@@ -14,7 +14,7 @@ from clitools import ccb, refused
 
 from ccb.basis import default_basis
 from ccb.conditioned import Records
-from ccb.diagrams.selection import default_training_path, entry_labels
+from ccb.diagrams.selection import default_training_path, entry_labels, fit_conditioned
 
 WALKOUTS = "6"  # per entry: the records only need rows of every entry
 LABELS = entry_labels(default_basis(), "insert")  # 2 compositions, 2 chains
@@ -147,8 +147,13 @@ def test_conditioned_selection_takes_no_estimates_and_names_missing_records(tmp_
     out = ccb("--quiet", "assemble", "swivel_chair", "--method", "conditioned", "--estimates",
               "table.json", "--json", str(tmp_path / "x.json"), cwd=tmp_path)  # fmt: skip
     refused(out, "takes no --estimates")
-    if default_training_path("insert").exists():
-        pytest.skip("the shipped ready-start records exist")
-    out = ccb("--quiet", "assemble", "swivel_chair", "--method", "conditioned", "--json",
-              str(tmp_path / "x.json"))  # fmt: skip
-    refused(out, "records_insert_ready.npz", "--train")
+    assert not default_training_path("insert", "baxter/left").exists()  # none shipped
+    out = ccb("--quiet", "assemble", "swivel_chair", "--method", "conditioned", "--arm", "left",
+              "--json", str(tmp_path / "x.json"))  # fmt: skip
+    refused(out, "records_insert_ready_baxter_left.npz", "--train")
+
+
+def test_the_shipped_ready_records_pass_the_checks_of_execution():
+    (trained,) = fit_conditioned(default_basis(), ["insert"]).values()
+    assert trained.files == (str(default_training_path("insert")),)
+    assert trained.labels == LABELS and set(trained.estimator.p_bar) == set(LABELS)
