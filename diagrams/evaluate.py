@@ -34,6 +34,7 @@ import hashlib
 import math
 import os
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from importlib.resources import files
 from pathlib import Path
@@ -301,24 +302,15 @@ def _report(results: list[WalkoutResult], n: int, policy: RecoveryPolicy, record
     comps, est = policy.compositions, policy.estimator
     met = {k: np.array([x.outcome is Outcome.MET for x in v]) for k, v in by.items()}
     score = {k: np.array([x.score for x in v]) for k, v in by.items()}
-    states = [by[comps[0]][i] for i in range(n)]
-    sampled = [s.q_start is not None for s in states]
-    qs = np.array(
-        [
-            s.q_start if ok else np.zeros(len(records.q_lo))
-            for s, ok in zip(states, sampled, strict=True)
-        ]
-    )
-    qg = np.array(
-        [
-            s.q_goal if ok else np.zeros(len(records.q_lo))
-            for s, ok in zip(states, sampled, strict=True)
-        ]
-    )
+    # Every entry's walkout i starts from pair i: read the state off the first composition's.
+    # A pair whose sampling failed has none; it met nowhere, so any state predicts it.
+    zero = (0.0,) * len(records.q_lo)
+    qs = np.array([by[comps[0]][i].q_start or zero for i in range(n)])
+    qg = np.array([by[comps[0]][i].q_goal or zero for i in range(n)])
     p = {label: est.predict_batch(label, qs, qg) for label in comps}
-    p_bar = {label: float(records.score[records.rows_of(label)].mean()) for label in comps}
+    p_bar = {label: est.p_bar[label] for label in comps}  # the averaged P̂ of the records
     best = min(comps, key=lambda c: (-p_bar[c], c))
-    picks = [min(comps, key=lambda c: (-p[c][i], -est.p_bar[c], c)) for i in range(n)]
+    picks = [min(comps, key=lambda c: (-p[c][i], -p_bar[c], c)) for i in range(n)]
     pairs = np.arange(n)
 
     def selector(m, s, us):
@@ -346,14 +338,8 @@ def _report(results: list[WalkoutResult], n: int, policy: RecoveryPolicy, record
         ),
     }
     selectors["global"]["composition"] = best
-    chosen = {}
-    for c in picks:
-        chosen[c] = chosen.get(c, 0) + 1
-    selectors["conditioned"]["chosen"] = chosen
-    runs = {}
-    for res in by[RECOVERY]:
-        key = " → ".join(res.stages or ())
-        runs[key] = runs.get(key, 0) + 1
+    selectors["conditioned"]["chosen"] = dict(Counter(picks))
+    runs = Counter(" → ".join(res.stages or ()) for res in by[RECOVERY])
     selectors["recovery"]["runs"] = dict(sorted(runs.items(), key=lambda kv: (-kv[1], kv[0])))
     entries = {
         label: {"met": float(np.mean(met[label])), "score": float(np.mean(score[label])),
