@@ -804,6 +804,55 @@ def _run_bench(args) -> dict:
     return report
 
 
+def _add_fidelity(sub) -> None:
+    from ccb.diagrams.fidelity import ACTIONS, DEFAULT_PAIRS, VARIANTS
+    from ccb.estimates import STARTS
+
+    p = sub.add_parser(
+        "fidelity", help="walkout plant variants against the station's step, on paired starts"
+    )
+    p.add_argument(
+        "--pairs", type=_integer(1, 100_000), default=DEFAULT_PAIRS,
+        help="paired starts per action and start distribution",
+    )  # fmt: skip
+    p.add_argument("--seed", type=_seed(), default=0, help="pair i draws from (seed, i)")
+    p.add_argument(
+        "--variant", action="append", choices=[v.name for v in VARIANTS], metavar="NAME",
+        help="a plant variant to run (repeatable; default: all; 'default' always runs)",
+    )  # fmt: skip
+    p.add_argument("--action", action="append", choices=list(ACTIONS), help="default: both")
+    p.add_argument("--starts", action="append", choices=STARTS, help="default: both")
+    _add_robot(p)
+    p.add_argument("--json", type=_path, required=True, help="write the report here")
+    p.add_argument("--resume", action="store_true", help="continue the run log beside --json")
+    p.set_defaults(run=_run_fidelity)
+
+
+def _run_fidelity(args) -> dict:
+    from ccb.diagrams.fidelity import (
+        ACTIONS,
+        VARIANTS,
+        FidelityRequest,
+        format_report,
+        run_fidelity,
+        variants_named,
+    )
+    from ccb.estimates import STARTS
+    from ccb.estimators import checkpoint_path
+    from ccb.models.robot import DEFAULT_ROBOT
+
+    names = {"default", *(args.variant or [v.name for v in VARIANTS])}
+    request = FidelityRequest(
+        variants=variants_named(names), pairs=args.pairs, seed=args.seed,
+        actions=tuple(args.action or ACTIONS), starts=tuple(args.starts or STARTS),
+        robot=str(args.robot or DEFAULT_ROBOT), arm=args.arm or "",
+    )  # fmt: skip
+    say = None if args.quiet else (lambda text: print(text, file=sys.stderr, flush=True))
+    report = run_fidelity(request, checkpoint_path(args.json), args.resume, say)
+    print(format_report(report), end="")
+    return report
+
+
 def _trials_path(args) -> Path:
     """Where `assemble` keeps its trials as they end (for --resume): beside --json."""
     return args.json.with_name(args.json.name + ".trials.jsonl")
@@ -892,6 +941,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_plan(sub)
     _add_assemble(sub)
     _add_bench(sub)
+    _add_fidelity(sub)
     for verb in sub.choices.values():  # after the verb too; unset, the one before it holds
         verb.add_argument("--quiet", action="store_true", default=argparse.SUPPRESS, help=QUIET)
     return parser

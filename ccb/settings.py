@@ -153,3 +153,69 @@ class WalkoutSettings:
         ):
             raise ControllerError(f"the ready distance must be [low, high] in [0, 1] m, not {d!r}")
         return self
+
+
+CONTACT_APPROXIMATIONS = ("sap", "similar", "lagged")  # Drake's; TAMSI ignores PD gains
+CONTACT_MODELS = ("point", "hydroelastic_with_fallback")
+
+
+@dataclass(frozen=True)
+class WalkoutPlant:
+    """The dynamic walkout plant's contact: Drake's options, for fidelity studies
+    (`ccb.diagrams.fidelity`). The default is the plant every estimate is made with; a
+    walkout run (`run_walkouts`) refuses any other, since its tables would not say so.
+
+    approximation: the discrete contact approximation (SAP's convex one, or its `similar`
+    and `lagged` variants, which model dissipation by Hunt-Crossley);
+    contact_model: point contact, or hydroelastic where both geometries are compliant;
+    near_rigid_threshold: SAP's β in (0, 1] (Castro et al.): contact stiffer than what
+    the step resolves is regularised to the near-rigid regime; smaller is stiffer;
+    stiffness [N/m], friction (μ, static and dynamic), relaxation_time [s] (SAP's
+    dissipation), hunt_crossley [s/m] and margin [m] (hydroelastic), when set, replace
+    those proximity properties of every geometry; None keeps the models' own."""
+
+    approximation: str = "sap"
+    contact_model: str = "point"
+    near_rigid_threshold: float = 1.0
+    stiffness: float | None = None  # [N/m] point contact
+    friction: float | None = None  # μ, dimensionless
+    relaxation_time: float | None = None  # [s]
+    hunt_crossley: float | None = None  # [s/m]
+    margin: float | None = None  # [m]
+
+    def __post_init__(self):
+        self.validate()
+
+    @property
+    def default(self) -> bool:
+        """Whether this is the plant estimates are made with."""
+        return self == WalkoutPlant()
+
+    def validate(self) -> "WalkoutPlant":
+        """Returns self, or raises ControllerError naming the first bad option."""
+        if self.approximation not in CONTACT_APPROXIMATIONS:
+            raise ControllerError(
+                f"unknown contact approximation {self.approximation!r}; choose "
+                f"{', '.join(CONTACT_APPROXIMATIONS)}"
+            )
+        if self.contact_model not in CONTACT_MODELS:
+            choices = " or ".join(CONTACT_MODELS)
+            raise ControllerError(f"unknown contact model {self.contact_model!r}; choose {choices}")
+        beta = self.near_rigid_threshold
+        if not (is_finite(beta) and 0 < beta <= 1):
+            raise ControllerError(f"the near-rigid threshold must be in (0, 1], not {beta!r}")
+        for name in ("stiffness", "friction", "relaxation_time", "hunt_crossley", "margin"):
+            value = getattr(self, name)
+            if value is not None and not (is_finite(value) and value >= 0):
+                raise ControllerError(f"the plant's {name} must be a number >= 0, not {value!r}")
+        return self
+
+    def properties(self) -> dict[tuple[str, str], float]:
+        """The proximity properties (group, name) -> value that replace the models' own."""
+        names = {
+            "stiffness": ("material", "point_contact_stiffness"),
+            "relaxation_time": ("material", "relaxation_time"),
+            "hunt_crossley": ("material", "hunt_crossley_dissipation"),
+            "margin": ("hydroelastic", "margin"),
+        }
+        return {key: float(v) for f, key in names.items() if (v := getattr(self, f)) is not None}

@@ -94,11 +94,13 @@ def config_record(config: WalkoutConfig) -> dict:
     """`config` as a checkpoint header holds it: the furniture and the robot by name and
     fingerprint."""
     spec, robot = config.furniture, config.robot
-    return {
+    record = {
         **asdict(config),
         "furniture": {"name": spec.name, "sha256": spec.fingerprint},
         "robot": {"name": robot.name, "sha256": robot.fingerprint},
     }
+    del record["plant"]  # the default, always (`run_walkouts`)
+    return record
 
 
 def cached_worker(config: WalkoutConfig, basis_yaml: str | None = None) -> WalkoutWorker:
@@ -199,6 +201,11 @@ def run_walkouts(
     X_WT) runs every walkout from that one state instead of sampling (online walkouts).
     """
     config = config.validate()
+    if not config.plant.default:
+        raise EstimatesError(
+            "walkout runs use the default walkout plant, which their tables assume; other "
+            "plants are for the fidelity study (ccb fidelity)."
+        )
     if method not in RUN_METHODS:
         raise EstimatesError(f"unknown run method {method!r}; choose walkout or pointwise.")
     n = positive_int(n, "the number of walkouts", MAX_WALKOUTS)

@@ -67,10 +67,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
+from pydrake.geometry import (
+    CollisionFilterDeclaration,
+    GeometrySet,
+    ProximityProperties,
+    Role,
+    RoleAssign,
+)
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
-from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
+from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, MultibodyPlantConfig
 from pydrake.multibody.tree import FixedOffsetFrame
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder, EventStatus
@@ -104,7 +110,7 @@ from ccb.models.robot_plant import (
     filter_robot_collisions,
     others_frozen,
 )
-from ccb.settings import MAX_STEPS_PER_UPDATE, ComposerSettings, WalkoutSettings
+from ccb.settings import MAX_STEPS_PER_UPDATE, ComposerSettings, WalkoutPlant, WalkoutSettings
 from ccb.stats import Outcome
 from ccb.systems.composition import add_composition
 from ccb.systems.controllers import ControllerSystem
@@ -166,6 +172,7 @@ class WalkoutConfig:
     starts: str = "uniform"  # the start distribution: "uniform" (the paper's) or "ready"
     ready_distance: tuple[float, float] = tuple(WalkoutSettings().ready_distance)  # [m]
     ready_noise: float = DEFAULT_READY_NOISE  # [rad] ready starts: each joint off by U[-n, n]
+    plant: WalkoutPlant = field(default_factory=WalkoutPlant)  # contact; studies only
 
     def __post_init__(self) -> None:
         """Store numpy numbers as Python's and a sequence `ready_distance` as a tuple, so the
@@ -220,6 +227,8 @@ class WalkoutConfig:
                 raise ControllerError(f"{name} must be a positive integer, not {value!r}")
         if not (is_finite(self.time_step) and self.time_step > 0):
             raise ControllerError(f"the time step must be positive, not {self.time_step!r}")
+        if not isinstance(self.plant, WalkoutPlant):
+            raise ControllerError(f"plant must be a WalkoutPlant, not {self.plant!r}")
         if not isinstance(self.settings, ComposerSettings):
             raise ControllerError(f"settings must be ComposerSettings, not {self.settings!r}")
         if not isinstance(self.robot, RobotDescription):
@@ -290,9 +299,11 @@ def _build_plant(builder, config: WalkoutConfig, task: ConnectTask, run: bool = 
     forces that sampling would compute every step). The sampler's plant keeps every link,
     so its collision filters (adjacent bodies) are the station's. `X_WT` is the target's
     default pose (a context resets to it)."""
+    options = config.plant
     plant_config = MultibodyPlantConfig(
-        time_step=config.time_step, discrete_contact_approximation="sap", contact_model="point",
-        use_sampled_output_ports=not run,
+        time_step=config.time_step, discrete_contact_approximation=options.approximation,
+        contact_model=options.contact_model,
+        sap_near_rigid_threshold=options.near_rigid_threshold, use_sampled_output_ports=not run,
     )  # fmt: skip
     plant, scene_graph = AddMultibodyPlant(plant_config, builder)
     robot, arm_description = config.robot, config.robot.arm(config.arm)
@@ -314,11 +325,33 @@ def _build_plant(builder, config: WalkoutConfig, task: ConnectTask, run: bool = 
     anchor = plant.AddFrame(anchor)
     plant.WeldFrames(anchor, plant.GetBodyByName(task.target, target).body_frame())
     plant.Finalize()
+    _replace_contact_properties(plant, scene_graph, options)
     if not run:  # sampled starts and goals must clear even the torso's convex hull
         filter_robot_collisions(plant, scene_graph, arm, robot, body=False)
     part_body = plant.GetBodyByName(task.part, part)
     target_body = plant.GetBodyByName(task.target, target)
     return plant, scene_graph, (arm, part_body, target_body)
+
+
+def _replace_contact_properties(plant, scene_graph, options: WalkoutPlant) -> None:
+    """Give every proximity geometry the contact properties `options` sets (none for the
+    default plant): the models' own are kept but for those."""
+    replaced = options.properties()
+    if not replaced and options.friction is None:
+        return
+    inspector = scene_graph.model_inspector()
+    for g in inspector.GetAllGeometryIds(Role.kProximity):
+        props = ProximityProperties(inspector.GetProximityProperties(g))
+        if options.friction is not None:
+            replaced[("material", "coulomb_friction")] = CoulombFriction(
+                options.friction, options.friction
+            )
+        for (group, name), value in replaced.items():
+            if props.HasProperty(group, name):
+                props.UpdateProperty(group, name, value)
+            else:
+                props.AddProperty(group, name, value)
+        scene_graph.AssignRole(plant.get_source_id(), g, props, RoleAssign.kReplace)
 
 
 class WalkoutDiagram(Diagram):
