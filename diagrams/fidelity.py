@@ -166,7 +166,7 @@ class FidelityRequest:
 
     def header(self) -> dict:
         return {
-            "kind": "fidelity", "format": FORMAT, "pairs": self.pairs, "seed": self.seed,
+            "fidelity": FORMAT, "pairs": self.pairs, "seed": self.seed,
             "robot": self.robot, "arm": self.arm, "reference": REFERENCE.record(),
             "variants": [v.record() for v in self.variants],
         }  # fmt: skip
