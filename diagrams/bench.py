@@ -29,11 +29,16 @@ right by default), with that arm's shipped estimates for selection and assembly:
   CalcJacobianSpatialVelocity for that frame; ``update_over_floor``: update_us / floor_us.
 - ``plant_step_us``: one step of the walkout plant alone (`WalkoutConfig.time_step`, one per
   update), in a Simulator with the arm's desired state fixed where it is.
-- ``walkout_fidelity``: the walkout plant step (`WalkoutConfig.time_step`) against a fine
-  one (`REFERENCE_TIME_STEP`) from the same starts, per action and start distribution: per
-  walkout the largest joint error [rad] over the update instants both reach
-  (``path_error_rad``, its ``repeats`` counting walkouts), ``same_outcome``, and the met
-  fractions at the reference step (``met_reference``) and at the walkout step (``met``).
+- ``fidelity``: the walkout plant (`WalkoutConfig.time_step`, the default contact) against
+  the station's step (`ccb.diagrams.fidelity`, whose study compares many plants) from the
+  same paired starts, per action and start distribution: ``same_outcome``, the per-pair
+  largest joint error [rad] over the update instants both reach (``path_error_rad``: median,
+  p90, max), and the met fractions at the reference step (``met_reference``) and at the
+  walkout step (``met``).
+- ``adaptive``: adaptive estimates (``--adaptive``, ε 0.03 at 95 %, kinematic walkouts) of
+  each action from seeds 1 to 20 against the fixed table of 500 walkouts per composition
+  (seed 0): ``walkouts_used``, the fraction of the fixed table's walkouts each used, and
+  ``same_decision``, the fraction whose choice is ε-best in the fixed table.
 - ``planning_s``: pyperplan A* (`ccb.pddl.plan`) for the chair, the table and generated tables
   of 8, 16 and 32 legs; ``selection_us``: `EstimateTable.best()` on a shipped table (a
   lookup: the table ranks its estimates when it loads).
@@ -58,20 +63,23 @@ import platform
 import statistics
 import time
 import timeit
+from collections import Counter
 from dataclasses import dataclass, replace
 from importlib import metadata
 
 import numpy as np
 from tqdm import tqdm
 
+from ccb.adaptive import DEFAULT_BATCH, DEFAULT_FIRST, Adaptive
 from ccb.basis import default_basis
 from ccb.composer import CompiledUpdate, Composer, Progress
 from ccb.composition import Composition
 from ccb.estimates import load_estimates, walkout_seed
 from ccb.models.robot import DEFAULT_ROBOT
-from ccb.stats import Outcome
 
+from . import fidelity as study
 from . import runner
+from .adaptive import run_adaptive
 from .runner import run_walkouts
 from .walkout import STARTS, WalkoutConfig, WalkoutDiagram, WalkoutWorker
 
@@ -90,15 +98,17 @@ class Scale:
     plant_steps: int
     assemblies: tuple[str, ...]  # furniture to run a trial of; the others are null
     compositions: int | None = None  # per action, first ones (None: all)
-    fidelity_walkouts: int = 2  # per composition, action and start distribution
+    fidelity_walkouts: int = 2  # paired starts per composition, action and start distribution
+    adaptive_seeds: int = 2  # adaptive estimates per action
+    adaptive_walkouts: int = 40  # per composition: the fixed table's, the adaptive cap
 
 
 QUICK = Scale(n=2, repeats=3, configurations=200, plant_steps=200, assemblies=("swivel_chair",))
 FULL = Scale(
     n=10, repeats=5, configurations=1000, plant_steps=1000, assemblies=ASSEMBLIES,
-    fidelity_walkouts=20,
+    fidelity_walkouts=20, adaptive_seeds=20, adaptive_walkouts=500,
 )  # fmt: skip
-REFERENCE_TIME_STEP = 0.002  # [s] the fine walkout plant step the fidelity figure compares to
+FIDELITY_KEYS = ("same_outcome", "path_error_rad", "met", "met_reference")
 
 
 def stats(samples) -> dict:
@@ -307,36 +317,62 @@ def _plant_step_us(scale: Scale, on: WalkoutConfig) -> dict:
 
 
 def _fidelity(scale: Scale, on: WalkoutConfig) -> dict:
-    """The walkout plant step against a fine one, from the same starts, per action and start
-    distribution: per walkout the largest joint error [rad] over the update instants both
-    reach, the fraction with the same outcome, and the met fraction of each."""
-    out = {"time_step": on.time_step, "reference_time_step": REFERENCE_TIME_STEP}
+    """The default walkout plant against the station's step (`ccb.diagrams.fidelity`'s
+    reference), from the same paired starts, per action and start distribution."""
+    out = {"time_step": on.time_step, "reference_time_step": study.REFERENCE_TIME_STEP}
     for action, furniture in ACTIONS.items():
         out[action] = {}
         for starts in STARTS:
             config = replace(on, furniture=furniture, action=action, starts=starts)
-            workers = (WalkoutWorker(replace(config, time_step=REFERENCE_TIME_STEP)),)
-            workers += (WalkoutWorker(config),)
-            errors, outcomes = [], []
-            for c in workers[0].basis.action_space(action)[: scale.compositions]:
-                for i in range(scale.fidelity_walkouts):
-                    start = workers[0].sample(np.random.default_rng(walkout_seed(0, c.label, i)))
-                    paths, pair = [], []
-                    for worker in workers:
-                        path: list = []
-                        pair.append(worker.run(c.label, start=start, path=path).outcome)
-                        paths.append(np.array(path))
-                    m = min(map(len, paths))
-                    errors.append(float(np.abs(paths[0][:m] - paths[1][:m]).max()) if m else 0.0)
-                    outcomes.append(pair)
-            met = [[o is Outcome.MET for o in pair] for pair in outcomes]
-            out[action][starts] = {
-                "path_error_rad": stats(errors),
-                "same_outcome": sum(a == b for a, b in outcomes) / len(outcomes),
-                "met_reference": sum(m[0] for m in met) / len(met),
-                "met": sum(m[1] for m in met) / len(met),
-            }
+            reference = WalkoutWorker(replace(config, time_step=study.REFERENCE_TIME_STEP))
+            k = len(reference.basis.action_space(action))
+            pairs = scale.fidelity_walkouts * min(k, scale.compositions or k)
+            pair_starts = study.paired_starts(reference, pairs, 0)
+            ref_outcomes, ref_paths, _ = study.walk(reference, pair_starts)
+            outcomes, paths, _ = study.walk(WalkoutWorker(config), pair_starts)
+            figure = study.compare((ref_outcomes, ref_paths), (outcomes, paths))
+            out[action][starts] = {k: figure[k] for k in FIDELITY_KEYS}
     return out
+
+
+def _adaptive(scale: Scale, on: WalkoutConfig, workers: int) -> dict:
+    """Adaptive estimates (``ccb estimate --adaptive``, kinematic walkouts) from seeds 1 to
+    `scale.adaptive_seeds`, against the fixed table of `scale.adaptive_walkouts` walkouts per
+    composition from seed 0: the fraction of the fixed walkouts each used, and how often
+    its choice is ε-best in the fixed table (its P̂ there within ε of the best's)."""
+    n = scale.adaptive_walkouts
+    settings = Adaptive(max_walkouts=n, first=min(DEFAULT_FIRST, n), batch=min(DEFAULT_BATCH, n))
+    out = {"fidelity": "kinematic", "epsilon": settings.epsilon, "confidence": settings.confidence,
+           "seeds": scale.adaptive_seeds}  # fmt: skip
+    for action, furniture in ACTIONS.items():
+        config = replace(on, furniture=furniture, action=action, fidelity="kinematic")
+        labels = [c.label for c in default_basis().action_space(action)]
+        fixed = _mean_scores(run_walkouts(config, labels, n, 0, workers=workers, progress=False))
+        used, same, stops = [], [], Counter()
+        for seed in range(1, scale.adaptive_seeds + 1):
+            results, record = run_adaptive(
+                config, labels, seed, settings, workers=workers, progress=False
+            )
+            scores = _mean_scores(results)
+            choice = max(scores, key=scores.get)
+            used.append(record.walkouts / (n * len(labels)))
+            same.append(fixed[choice] >= max(fixed.values()) - settings.epsilon)
+            stops[record.stopped] += 1
+        out[action] = {
+            "fixed_walkouts": n * len(labels),
+            "walkouts_used": stats(used),
+            "same_decision": sum(same) / len(same),
+            "stopped": dict(stops),
+        }
+    return out
+
+
+def _mean_scores(results) -> dict[str, float]:
+    """Each composition's mean Eq. 1 score (its P̂) over `results`."""
+    scores: dict[str, list[float]] = {}
+    for r in results:
+        scores.setdefault(r.composition_label, []).append(r.score)
+    return {label: float(np.mean(v)) for label, v in scores.items()}
 
 
 def _planning(scale: Scale) -> dict:
@@ -374,7 +410,7 @@ def _assembly(scale: Scale, on: WalkoutConfig, robot, arm) -> tuple[dict, dict]:
     return wall, factor
 
 
-PHASES = 10  # the bar's: 4 walkout runs (fidelity x workers), then 6 single figures
+PHASES = 11  # the bar's: 4 walkout runs (fidelity x workers), then 7 single figures
 
 
 def run_bench(
@@ -419,6 +455,7 @@ def run_bench(
                 extra = " and MonteCarloSimulation" if (fidelity, workers) == ("dynamic", 1) else ""
                 name = f"{fidelity} walkouts, {workers} worker{'s' * (workers > 1)}{extra}"
                 phase(name, walkouts, fidelity, key, workers)
+        adaptive = phase("adaptive estimates", _adaptive, scale, on, cores)
         runner.shutdown_pools()  # the bench's pool processes hold memory the rest does not need
         update, bare, floor = phase("update and floor", _update_and_floor, scale, on)
         plant_step = phase("plant step", _plant_step_us, scale, on)
@@ -450,7 +487,8 @@ def run_bench(
         "floor_us": stats(floor),
         "update_over_floor": stats(u / f for u, f in zip(update, floor, strict=True)),
         "plant_step_us": plant_step,
-        "walkout_fidelity": fidelity_figure,
+        "fidelity": fidelity_figure,
+        "adaptive": adaptive,
         "planning_s": planning,
         "selection_us": selection,
         "assembly_wall_s": wall,
@@ -488,11 +526,19 @@ def summary(report: dict) -> list[str]:
         f"plant step: {fmt(report['plant_step_us'], ' µs')}",
         *(
             f"walkout dt {fid['time_step']} s against {fid['reference_time_step']} s, {action}, "
-            f"{starts} starts: path error {fmt(f['path_error_rad'], ' rad')}, same outcome "
-            f"{f['same_outcome']:.2f}, met {f['met']:.2f} against {f['met_reference']:.2f}"
-            for fid in [report["walkout_fidelity"]]
+            f"{starts} starts: path error {f['path_error_rad']['median']:.3g} rad (median), "
+            f"same outcome {f['same_outcome']:.2f}, met {f['met']:.2f} against "
+            f"{f['met_reference']:.2f}"
+            for fid in [report["fidelity"]]
             for action in ACTIONS
             for starts, f in fid[action].items()
+        ),
+        *(
+            f"adaptive {action} (kinematic, {a['seeds']} seeds): used "
+            f"{fmt(a[action]['walkouts_used'])} of {a[action]['fixed_walkouts']} walkouts, "
+            f"same decision {a[action]['same_decision']:.2f}"
+            for a in [report["adaptive"]]
+            for action in ACTIONS
         ),
         "planning: " + ", ".join(f"{k} {fmt(v, ' s')}" for k, v in report["planning_s"].items()),
         f"selection: {fmt(report['selection_us'], ' µs')}",

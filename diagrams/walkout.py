@@ -38,10 +38,11 @@ Fidelity:
   multiple of dt). The composition looks one plant step ahead and its command acts at the
   update instant (`NullspaceComposition`'s timing note), so the arm is pulled to each
   command's end point within the step; SAP's PD and contact are implicit, hence stable at
-  this step. In contact a longer step is optimistic, so estimates that must predict
-  execution (the shipped ready tables) are made at the station's step; `ccb bench`'s
-  `walkout_fidelity` compares the two steps from the same starts, `tests/test_fidelity.py`
-  bounds the difference, and the README's note under Tables I and II gives the figures.
+  this step. The long step is optimistic, so estimates that must predict execution (the
+  shipped ready tables) are made at the station's step; `ccb bench`'s `fidelity` compares
+  the two steps from the same starts, `ccb fidelity` compares Drake's contact options and
+  finer steps (`ccb.diagrams.fidelity`), `tests/test_fidelity.py` bounds the difference,
+  and the README's note under Tables I and II gives the figures.
 - ``kinematic``: the same controllers and composer, the command integrated on the arm's
   kinematics with perfect tracking and no dynamics or contact.
 

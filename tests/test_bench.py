@@ -10,7 +10,10 @@ import pytest
 from ccb.diagrams.bench import Scale, run_bench, summary
 from ccb.models.robot import load_robot
 
-TINY = Scale(n=1, repeats=1, configurations=5, plant_steps=5, assemblies=(), compositions=1)
+TINY = Scale(
+    n=1, repeats=1, configurations=5, plant_steps=5, assemblies=(), compositions=1,
+    adaptive_seeds=1, adaptive_walkouts=4,
+)  # fmt: skip
 STATS = {"median", "min", "max", "repeats"}
 
 
@@ -63,11 +66,16 @@ def _check_schema(report) -> None:
     assert set(report["planning_s"]) == {"swivel_chair", "table", "table_8", "table_16", "table_32"}
     for figure in report["planning_s"].values():
         _check(figure)
-    fidelity = report["walkout_fidelity"]
+    fidelity = report["fidelity"]
     assert fidelity["reference_time_step"] < fidelity["time_step"]
+    adaptive = report["adaptive"]
+    assert adaptive["seeds"] == 1 and adaptive["fidelity"] == "kinematic"
     for action in ("insert", "screw"):
         for starts in ("uniform", "ready"):
             figure = fidelity[action][starts]
-            assert set(figure["path_error_rad"]) == STATS
+            assert set(figure["path_error_rad"]) == {"median", "p90", "max"}
             assert all(0 <= figure[k] <= 1 for k in ("same_outcome", "met", "met_reference"))
+        figure = adaptive[action]
+        assert 0 < figure["walkouts_used"]["median"] <= 1
+        assert 0 <= figure["same_decision"] <= 1 and sum(figure["stopped"].values()) == 1
     assert len(summary(report)) >= 14
