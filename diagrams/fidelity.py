@@ -106,7 +106,11 @@ def paired_starts(worker: WalkoutWorker, pairs: int, seed: int) -> list[tuple[st
 
 def walk(worker: WalkoutWorker, starts) -> tuple[list[str], list[np.ndarray], float]:
     """The outcome and path (the arm's angles [rad] at each update instant) of a walkout
-    from each of `starts`, and the walkouts' rate [1/s] in this process."""
+    from each of `starts`, and the walkouts' rate [1/s] in this process. Each composition's
+    first start is walked once before the clock starts: that builds its simulator, which
+    would otherwise be timed."""
+    for label, start in dict(reversed(starts)).items():  # each label's first start
+        worker.run(label, start=start)
     outcomes, paths = [], []
     started = time.perf_counter()
     for label, start in starts:
