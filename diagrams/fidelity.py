@@ -79,6 +79,7 @@ VARIANTS = (
     Variant("dt 0.025 s", time_step=0.025),
     Variant("dt 0.0125 s", time_step=0.0125),
     Variant("dt 0.005 s", time_step=0.005),
+    Variant("dt 0.001 s", time_step=0.001),  # finer than the reference: is it converged?
 )
 REFERENCE = Variant("reference", time_step=REFERENCE_TIME_STEP)
 
