@@ -37,13 +37,40 @@ from ccb.errors import ControllerError
 
 
 @dataclass(frozen=True, slots=True)
+class Witnesses:
+    """Signed distances of the arm's moving bodies to obstacles, one entry a geometry pair
+    within the query's reach, with their gradients (``ccb.systems.clearance`` computes them).
+
+    d: (k,) signed distances [m] (negative: penetration); rows: (k, n), row i = ∂d_i/∂q
+    [m/rad] = n̂ᵢᵀ J_v at the moving witness point, n̂ᵢ the unit normal along which d_i grows.
+    k may be 0 (rows of shape (0, n)). NaN or infinity is kept: a controller passes it on as
+    a fault, which the composer turns into no step.
+    """
+
+    d: np.ndarray
+    rows: np.ndarray
+
+    def __post_init__(self):
+        d = np.atleast_1d(_array(self.d, "witness distances"))
+        rows = _array(self.rows, "witness rows")
+        if d.ndim != 1 or rows.ndim != 2 or rows.shape[0] != d.shape[0] or not rows.shape[1]:
+            raise ControllerError(
+                f"witnesses need distances (k,) and rows (k, n), not {d.shape} and {rows.shape}"
+            )
+        object.__setattr__(self, "d", d)
+        object.__setattr__(self, "rows", rows)
+
+
+@dataclass(frozen=True, slots=True)
 class FrameState:
-    """The controlled frame F at one instant: pose X_WF and spatial Jacobian, plus joints."""
+    """The controlled frame F at one instant: pose X_WF and spatial Jacobian, plus joints,
+    and the signed-distance witnesses when a controller needs them (`clearance`)."""
 
     R_WF: np.ndarray  # (3, 3) rotation
     p_WF: np.ndarray  # (3,) position [m]
     J_WF: np.ndarray  # (6, n) spatial velocity Jacobian [ω; v] w.r.t. the arm joints
     q: np.ndarray  # (n,) arm joint angles [rad]
+    witnesses: Witnesses | None = None  # at q; None where no controller reads them
 
 
 @dataclass(frozen=True, slots=True)
@@ -602,3 +629,8 @@ def make_controller(kind: str, /, **params) -> Controller:
                 f"{', '.join(takes)}"
             ) from None
         raise ControllerError(f"bad parameters for controller {kind!r}: {e}") from None
+
+
+# The kinds defined in modules of their own register themselves there; imported last, as
+# they build on this module.
+from ccb import clearance  # noqa: E402, F401
