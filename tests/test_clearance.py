@@ -1,4 +1,10 @@
-"""The `clearance` controller (signed distances): its maths, and the composer's take on it."""
+"""The `clearance` controller (signed distances) and its Drake witnesses, on a real plant.
+
+The scene is the table's screw walkout plant (`WalkoutDiagram` without a composition: the
+whole robot, its other joints frozen): the right arm holds leg0, and the table top (a box)
+is placed, tilted, beside or below the hand so the witness pairs are unique (no face
+parallel to a face, no edge switch within a finite-difference step).
+"""
 
 from __future__ import annotations
 
@@ -6,7 +12,7 @@ import math
 
 import numpy as np
 import pytest
-from pydrake.math import RigidTransform
+from pydrake.math import RigidTransform, RollPitchYaw
 
 from ccb.clearance import ClearanceController
 from ccb.composer import Composer, Progress
@@ -20,6 +26,7 @@ from ccb.controllers import (
     make_controller,
 )
 from ccb.errors import ControllerError
+from ccb.nullspace import DEFAULT_THRESHOLD
 from ccb.settings import ComposerSettings
 
 H = 1e-6  # [rad] the finite-difference step on each arm joint
@@ -142,3 +149,263 @@ def test_the_composer_takes_several_rows_and_the_zero_row():
     alone = composer.step([other], np.zeros(N), Progress())
     for steps in ([zero, other], [other, zero]):
         np.testing.assert_allclose(composer.step(steps, np.zeros(N), Progress()), alone, atol=1e-15)
+
+
+# --- Drake: witnesses on the walkout plant --------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def scene():
+    from ccb.diagrams.walkout import WalkoutConfig, WalkoutDiagram, connect_task
+    from ccb.models.furniture import site_in_gripper
+    from ccb.systems.kinematics import ArmKinematics
+
+    config = WalkoutConfig(furniture="table", action="screw")
+    task = connect_task(config.furniture, "screw")
+    diagram = WalkoutDiagram(config, task)
+    plant = diagram.plant
+    context = diagram.CreateDefaultContext()
+    plant_context = plant.GetMyMutableContextFromRoot(context)
+    arm = config.robot.arm(config.arm)
+    kin = ArmKinematics(config.robot, config.arm)
+    X_GF = site_in_gripper(plant, diagram.part_body.model_instance(), task.part_site)
+    torso = [plant.GetBodyByName(n, diagram.arm) for n in config.robot.body_links]
+    return dict(
+        diagram=diagram, plant=plant, context=plant_context, arm=arm, kin=kin, X_GF=X_GF,
+        torso=torso, q=np.array(arm.neutral),
+    )  # fmt: skip
+
+
+def _query(scene, influence, obstacles=None, exclude=()):
+    from ccb.systems.clearance import ClearanceQuery
+
+    d = scene["diagram"]
+    obstacles = [d.target_body] if obstacles is None else obstacles
+    return ClearanceQuery(
+        scene["plant"], d.scene_graph, scene["arm"].joints, obstacles, influence,
+        exclude=exclude,
+    )  # fmt: skip
+
+
+def _place(scene, q, X_WT):
+    d = scene["diagram"]
+    scene["plant"].SetPositions(scene["context"], d.arm, q)
+    d.set_target_pose(scene["context"], X_WT)
+
+
+def _beside_hand(scene) -> RigidTransform:
+    """The table top tilted beside the hand and the leg, a few cm off (pairs of the hand,
+    gripper, fingers and leg against the box, none touching)."""
+    _place(scene, scene["q"], RigidTransform([5.0, 0.0, 0.0]))
+    p = scene["plant"].GetFrameByName("right_gripper").CalcPoseInWorld(scene["context"])
+    tilt = RollPitchYaw(0.3, math.pi / 2 - 0.35, 0.2)  # [rad] no face parallel to the links
+    return RigidTransform(tilt, p.translation() + [0.14, 0.0, -0.1])  # [m]
+
+
+def _shape(scene, g) -> str:
+    return type(scene["diagram"].scene_graph.model_inspector().GetShape(g)).__name__
+
+
+def test_rows_match_finite_differences_of_the_distances(scene):
+    """Central differences of each kept pair's distance (the same geometry pair, recomputed)
+    against its row. Box-box pairs are analytic in Drake and agree to ~1e-10 (the
+    differences' own error), which pins the witness point's frame and the arm's columns;
+    pairs with a cylinder or a mesh (its convex hull) go through GJK, whose witness point is
+    off by a little (measured up to 0.2 % of the row, 0.7 % for two cylinders), hence the
+    looser bound on those."""
+    query = _query(scene, 0.12, [scene["diagram"].target_body, *scene["torso"]])
+    q = scene["q"]
+    _place(scene, q, _beside_hand(scene))
+    w = query.witnesses(scene["context"])
+    pairs = query.pairs(scene["context"])
+    assert len(pairs) >= 3 and np.all(w.d > 0.005)  # no pair near touching
+    port = scene["plant"].get_geometry_query_input_port()
+    shapes = set()
+    for i, (pair, g, _) in enumerate(pairs):
+        fd = np.empty(N)
+        for j in range(N):
+            d = []
+            for s in (H, -H):
+                qq = q.copy()
+                qq[j] += s
+                scene["plant"].SetPositions(scene["context"], scene["diagram"].arm, qq)
+                found = port.Eval(scene["context"]).ComputeSignedDistancePairClosestPoints(
+                    pair.id_A, pair.id_B
+                )
+                d.append(found.distance)
+            fd[j] = (d[0] - d[1]) / (2 * H)
+        scene["plant"].SetPositions(scene["context"], scene["diagram"].arm, q)
+        other = pair.id_B if g == pair.id_A else pair.id_A
+        shape = (_shape(scene, g), _shape(scene, other))
+        shapes.add(shape)
+        bound = 1e-8 if shape == ("Box", "Box") else 0.02 * np.linalg.norm(w.rows[i])
+        assert np.abs(fd - w.rows[i]).max() <= bound, (shape, fd, w.rows[i])
+        assert np.linalg.norm(w.rows[i]) > 1e-3  # a row that moves the pair
+    assert {("Box", "Box"), ("Cylinder", "Box"), ("Cylinder", "Mesh")} <= shapes
+
+
+def test_gradient_of_phi_matches_finite_differences(scene):
+    c = ClearanceController(influence=0.06, safe=0.01)
+    query = _query(scene, c.influence)
+    q = scene["q"]
+    _place(scene, q, _beside_hand(scene))
+
+    def phi(q):
+        scene["plant"].SetPositions(scene["context"], scene["diagram"].arm, q)
+        w = query.witnesses(scene["context"])
+        e = np.maximum(c.influence - w.d, 0.0)
+        return 0.5 * float(e @ e), w
+
+    phi0, w = phi(q)
+    assert phi0 > 0
+    grad = -np.maximum(c.influence - w.d, 0.0) @ w.rows  # [m²/rad]
+    fd = np.array([(phi(q + H * u)[0] - phi(q - H * u)[0]) / (2 * H) for u in np.eye(N)])
+    # GJK's witnesses, as in the rows' test: 1 % of the gradient (measured 0.1 %).
+    np.testing.assert_allclose(fd, grad, rtol=0, atol=0.01 * np.linalg.norm(grad))
+    assert c.step(_frame(w.d, w.rows)).phi == pytest.approx(phi0, rel=1e-12)
+
+
+def _frame_at(scene, q, query) -> FrameState:
+    scene["plant"].SetPositions(scene["context"], scene["diagram"].arm, q)
+    frame = scene["kin"].frame_state(q, scene["X_GF"])
+    witnesses = query.witnesses(scene["context"])
+    return FrameState(frame.R_WF, frame.p_WF, frame.J_WF, frame.q, witnesses)
+
+
+def test_the_higher_task_gets_what_it_asks(scene):
+    kin = scene["kin"]
+    composer = Composer(kin.q_lo, kin.q_hi, kin.v_max)
+    # Two active pairs of different links: rows of one link's several geometries are nearly
+    # parallel (the fingers' two boxes), which damping would shorten.
+    c, pos = ClearanceController(influence=0.042, safe=0.01), PositionController()
+    query = _query(scene, c.influence)
+    q = scene["q"]
+    _place(scene, q, _beside_hand(scene))
+    frame = _frame_at(scene, q, query)
+    goal = FrameGoal(RigidTransform(frame.p_WF + [0.1, 0.02, -0.05]).GetAsMatrix4())
+    clearance, position = c.step(frame), pos.step(frame, goal)
+    assert clearance.J.shape == (2, N)
+    for high, low in ((position, clearance), (clearance, position)):
+        assert np.linalg.svd(high.J, compute_uv=False).min() > DEFAULT_THRESHOLD  # undamped
+        dq = composer.step([high, low], q, Progress())
+        np.testing.assert_allclose(high.J @ dq, high.dx, atol=1e-10)
+        alone = composer.step([high], q, Progress())
+        assert np.linalg.norm(dq - alone) > 1e-3 * np.linalg.norm(alone)  # the lower one acts
+
+
+def _approach(scene, c: ClearanceController | None, updates: int = 60) -> tuple[float, float]:
+    """Pull the held leg's site into the table top with a position task, under a clearance
+    when asked; (the smallest distance seen [m], the first one)."""
+    kin = scene["kin"]
+    composer = Composer(kin.q_lo, kin.q_hi, kin.v_max)
+    pos = PositionController()
+    query = _query(scene, 1.0)  # every pair, to measure; the controller keeps its own d₀
+    q = scene["q"].copy()
+    board = RigidTransform(RollPitchYaw(0.25, -0.2, 0.3), kin.gripper_pose(q).translation())
+    X_WT = board.multiply(RigidTransform([0.0, 0.0, -0.42]))  # 10 cm below the leg's end
+    _place(scene, q, X_WT)
+    goal = FrameGoal(X_WT.GetAsMatrix4())  # the board's centre: inside the box
+    progress, seen = Progress(), []
+    for _ in range(updates):
+        frame = _frame_at(scene, q, query)
+        seen.append(frame.witnesses.d.min())
+        steps = [pos.step(frame, goal)]
+        if c is not None:  # it ignores the pairs beyond its own d₀
+            steps.insert(0, c.step(frame))
+        q = q + composer.step(steps, q, progress)
+        if progress.done:
+            break
+    scene["plant"].SetPositions(scene["context"], scene["diagram"].arm, q)
+    seen.append(query.witnesses(scene["context"]).d.min())
+    return min(seen), seen[0]
+
+
+@pytest.mark.parametrize("influence", [0.05, 0.03])
+def test_a_scripted_approach_keeps_the_safe_distance(scene, influence):
+    """Kinematically, as a kinematic walkout (q += the composed step), `clearance` over a
+    position task that pulls the held leg's site into the table top. 1 mm of slack: the
+    composed step is first order, and a witness point moving up to ~2 cm on an arc of a
+    ~0.3 m radius strays ~0.7 mm from the straight line it was planned on. d₀ = 0.03 m leaves
+    2 cm (one position step) above d_safe: a pair entering d₀ cannot pass d_safe in one
+    update (with 5 mm it dips to 9.6 mm, measured)."""
+    alone, start = _approach(scene, None)
+    c = ClearanceController(influence=influence, safe=0.01)
+    guarded, start_guarded = _approach(scene, c)
+    assert start == start_guarded and start > influence  # it starts outside the influence
+    assert alone < 0.0  # unguarded, the leg goes into the board
+    assert c.safe - 1e-3 <= guarded < influence  # guarded, it came near and kept off
+
+
+# --- Drake: a one-joint plant, for exact rows and the refusals -------------------------
+
+
+def _pendulum(link_shape):
+    """A link on a revolute joint about y, with `link_shape` 0.5 m out along x, over a
+    ground half space at z = −0.2 m, and a post welded to the link."""
+    from pydrake.geometry import HalfSpace
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, CoulombFriction
+    from pydrake.multibody.tree import RevoluteJoint, SpatialInertia
+    from pydrake.systems.framework import DiagramBuilder
+
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+    inertia = SpatialInertia.SolidSphereWithMass(1.0, 0.1)
+    link, post = plant.AddRigidBody("link", inertia), plant.AddRigidBody("post", inertia)
+    plant.AddJoint(RevoluteJoint("j", plant.world_frame(), link.body_frame(), [0.0, 1.0, 0.0]))
+    plant.WeldFrames(link.body_frame(), post.body_frame())
+    friction = CoulombFriction(1.0, 1.0)
+    plant.RegisterCollisionGeometry(link, RigidTransform([0.5, 0, 0]), link_shape, "a", friction)
+    ground = HalfSpace.MakePose([0.0, 0.0, 1.0], [0.0, 0.0, -0.2])
+    plant.RegisterCollisionGeometry(plant.world_body(), ground, HalfSpace(), "ground", friction)
+    plant.Finalize()
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    return plant, scene_graph, link, post, plant.GetMyMutableContextFromRoot(context), diagram
+
+
+def test_a_sphere_over_the_ground_has_its_analytic_row():
+    """d = 0.15 − 0.5 sin θ [m] for a 5 cm ball 0.5 m out, so ∂d/∂θ = −0.5 cos θ [m/rad]."""
+    from pydrake.geometry import Sphere
+
+    from ccb.systems.clearance import ClearanceQuery
+
+    plant, scene_graph, link, _, context, diagram = _pendulum(Sphere(0.05))
+    query = ClearanceQuery(plant, scene_graph, ["j"], [plant.world_body()], 0.1, moving=[link])
+    for theta in (0.15, 0.25, 0.35):  # [rad] d from 7.5 cm to −2 cm (penetrating)
+        plant.GetJointByName("j").set_angle(context, theta)
+        w = query.witnesses(context)
+        np.testing.assert_allclose(w.d, [0.15 - 0.5 * math.sin(theta)], atol=1e-12)
+        np.testing.assert_allclose(w.rows, [[-0.5 * math.cos(theta)]], atol=1e-12)
+    plant.GetJointByName("j").set_angle(context, -0.5)  # up, 0.39 m off: beyond d₀
+    assert query.witnesses(context).rows.shape == (0, 1)
+
+
+def test_bad_queries_are_refused_at_construction():
+    from pydrake.geometry import Box, Sphere
+
+    from ccb.systems.clearance import ClearanceQuery
+
+    plant, scene_graph, link, post, _, _ = _pendulum(Box(0.1, 0.1, 0.1))
+    world = plant.world_body()
+    cases = [
+        (dict(obstacles=[world]), "HalfSpace"),  # Drake has no box-half-space distance
+        (dict(obstacles=[post]), "moves with the arm"),
+        (dict(obstacles=[link]), "both moving and an obstacle"),
+        (dict(obstacles=[world], joints=["nope"]), "no joint"),
+        (dict(obstacles=[world], influence=-1.0), "positive"),
+        (dict(obstacles=[world], exclude=[(world, link)]), "not a moving body"),
+        (dict(obstacles=[world], exclude=[link]), "excluded pair"),
+        (dict(obstacles=["table"]), "bodies of the plant"),
+        (dict(obstacles=[]), "moving bodies and obstacle"),
+    ]
+    for change, words in cases:
+        args = dict(joints=["j"], obstacles=[world], influence=0.1, moving=[link]) | change
+        with pytest.raises(ControllerError, match=words) as e:
+            ClearanceQuery(plant, scene_graph, **args)
+        assert "\n" not in str(e.value)
+    with pytest.raises(ControllerError, match="SceneGraph"):
+        ClearanceQuery(plant, None, ["j"], [world], 0.1)
+    # The box excluded against the ground is not queried, so nothing to refuse.
+    ClearanceQuery(plant, scene_graph, ["j"], [world], 0.1, moving=[link], exclude=[(link, world)])
+    plant, scene_graph, link, _, _, _ = _pendulum(Sphere(0.05))
+    ClearanceQuery(plant, scene_graph, ["j"], [plant.world_body()], 0.1)  # sphere: supported
