@@ -59,6 +59,7 @@ class Variant:
     plant: WalkoutPlant = field(default_factory=WalkoutPlant)
 
     def record(self) -> dict:
+        """The variant as a report and its run log record it: name, step [s], plant."""
         return {"name": self.name, "time_step": self.time_step, "plant": asdict(self.plant)}
 
 
@@ -157,6 +158,7 @@ class FidelityRequest:
     arm: str = ""
 
     def validate(self) -> FidelityRequest:
+        """This request, or an EstimatesError naming its first bad field."""
         positive_int(self.pairs, "the number of pairs", 100_000)
         non_negative_int(self.seed, "the seed")
         if unknown := [a for a in self.actions if a not in ACTIONS]:
@@ -170,6 +172,7 @@ class FidelityRequest:
         return self
 
     def header(self) -> dict:
+        """The run log's header: what a resumed run must match."""
         return {
             "fidelity": FORMAT, "pairs": self.pairs, "seed": self.seed,
             "robot": self.robot, "arm": self.arm, "reference": REFERENCE.record(),
