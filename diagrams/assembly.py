@@ -338,15 +338,20 @@ def run_trial(
         new, seen = events[seen:], len(events)
         for event in new if on_event is not None else ():
             on_event(event)
+        moved = False  # the arm, by a bump at a compose step's start
         for fault, match in list(pending):  # after the welds: a drop releases a grasp just made
             if any(map(match, new)):
                 fault.apply(diagram, simulator.get_mutable_context())
                 pending.remove((fault, match))
                 applied.append({**asdict(fault), "t": round(context.get_time(), 3)})
-        # After the faults: a selection of every attempt reads the arm they left (a bump at
-        # the compose step's start lands after the update that started it).
+                moved |= fault.kind == "bump" and getattr(match.step, "kind", "") == "compose"
+        # After the faults: the attempt starts from the arm they left (a bump at the compose
+        # step's start lands after the update that started it). A selection of every
+        # attempt reads it; otherwise the composition starts again from it.
         if supervisor.reselects:
             supervisor.select_pending(simulator.get_mutable_context())
+        elif moved:
+            supervisor.restart_composition(simulator.get_mutable_context())
     execution_s = time.perf_counter() - started
     state = supervisor.state(context)
     connects = [asdict(c) for c in state.connects]

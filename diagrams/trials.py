@@ -33,8 +33,9 @@ from ccb.pddl import plan as pddl_plan
 METHODS = ("estimates", "online", "conditioned")
 RETRIES = ("same", "next")
 MAX_TRIALS = 100_000  # far above any real run (the paper ran 10 and 6)
-RESULTS_FORMAT = "ccb-assembly-trials/5"  # 2: run ids; 3: the furniture; 4: the robot;
-# 5: the training records (conditioned), each attempt's p̂ and escape
+RESULTS_FORMAT = "ccb-assembly-trials/6"  # 2: run ids; 3: the furniture; 4: the robot;
+# 5: the training records (conditioned), each attempt's p̂ and escape; 6: a bumped attempt
+# starts from the bumped arm (`_bumps`)
 
 
 def run_trials(
@@ -231,11 +232,10 @@ def _bumps(basis, plan, bump: float, seed: int) -> list:
     """One seeded bump per connect action, as its first composition starts.
 
     The assembly loop sees the compose step's start only after the update that started it,
-    so the bump lands after it: a composition selected and started there (estimates,
-    online) has made its first update from the arm before the bump, and its command, which
-    integrates on the commanded configuration, does not follow it, so the arm's PD pulls
-    most of the bump back within a few periods. Conditioned selection selects after it, from
-    the bumped arm, and its entry starts there (`Supervisor.select_pending`)."""
+    so the bump lands after that update, and the attempt then starts from the bumped arm,
+    as the walkouts of ``--starts ready --ready-noise bump`` do: a composition selected
+    before (estimates, online) starts again from it (`Supervisor.restart_composition`),
+    and conditioned selection selects from it (`Supervisor.select_pending`)."""
     from ccb.diagrams.assembly import Fault
 
     if bump == 0.0:

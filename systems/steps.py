@@ -254,6 +254,17 @@ class Compose(StepHandler):
             record.selection_s = (record.selection_s or 0.0) + seconds
         self._next_stage(sup, context, s, action, q)
 
+    def restart(self, sup, context, s, action, q) -> None:
+        """Start this attempt's composition again from arm angles q [rad], with its goals
+        and start error made there and its slot restarted (its commanded configuration
+        from the measured arm), after a fault moved the arm as the step started."""
+        composition, _ = sup.composition_for(s, action)
+        s.step_id += 1  # restart the slot
+        self._compose(sup, s, action, composition, q)
+        c = sup.connection(action)
+        s.start_error = ready_error(sup, sup.frame(c.target, c.target_site), s.X_GF, c.angles)
+        s.stale = True  # between updates: the slot restarts at the next, after the next poll
+
     def _next_stage(self, sup, context, s, action, q) -> None:
         """Start the first of `s.stages` from arm angles q [rad]: the escape, or a
         composition."""

@@ -317,6 +317,23 @@ class Supervisor(LeafSystem):
         context.get_mutable_abstract_state(0).set_value(s)
         return True
 
+    def restart_composition(self, root_context) -> bool:
+        """Start the running compose step's composition again, from the arm as it is in
+        `root_context`; whether one was restarted (not for a selector of every attempt,
+        which selects after the fault: `select_pending`). The assembly loop calls it after a
+        fault that moves the arm at a compose step's start (a bump), which it sees only after
+        the update that started the step: else the composition's first command, made before
+        the fault, would be tracked back to by the arm's PD, and the attempt would not start
+        where the fault left the arm, as the walkouts it is compared with do."""
+        context = self.GetMyMutableContextFromRoot(root_context)
+        s = self._get(context)
+        if s.done or s.mode is not Mode.COMPOSE or s.selecting or self.reselects:
+            return False
+        s = _copied(s)
+        HANDLERS["compose"].restart(self, context, s, self._plan[s.action], self._poses(context))
+        context.get_mutable_abstract_state(0).set_value(s)
+        return True
+
     def _advance(self, context, s: SupervisorState) -> None:
         """One transition from `s`, in place: start the action, or check the hand, then poll
         the running step's handler and, when it is done, start what comes next."""

@@ -93,7 +93,7 @@ def test_a_conditioned_trial_records_each_attempts_entry_and_its_p_hat(train, pl
     data = train["comps"].read_bytes() + train["chains"].read_bytes()
     sha = hashlib.sha256(data).hexdigest()
     header = json.loads(path.with_name(path.name + ".trials.jsonl").read_text().splitlines()[0])
-    assert header["results"] == "ccb-assembly-trials/5" and header["method"] == "conditioned"
+    assert header["results"] == "ccb-assembly-trials/6" and header["method"] == "conditioned"
     assert header["train"] == {"insert": sha} and header["estimates"] is None
     learnt = report["train"]["insert"]
     assert learnt["sha256"] == sha and set(learnt["estimator"]["entries"]) == set(LABELS)

@@ -99,6 +99,23 @@ def test_a_bumped_part_fails_to_connect_and_the_retry_connects(estimates):
     bump_and_check(trial)
 
 
+def test_a_bumped_attempt_starts_from_the_bumped_arm(tmp_path):
+    # As the walkouts of `--starts ready --ready-noise 0.5` do, which its p̂ comes from: the
+    # bump lands after the update that started the compose step, and the composition starts
+    # again from it, rather than its first command pulling the arm back to the ready pose.
+    out = tmp_path / "bumped.json"
+    done = subprocess.run(
+        [sys.executable, "-m", "ccb.cli", "--quiet", "assemble", "swivel_chair", "--trials", "1",
+         "--seed", "100", "--bump", "0.5", "--json", str(out)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    (trial,) = json.loads(out.read_text())["trials"]
+    assert [f["kind"] for f in trial["faults"]] == ["bump", "bump"]
+    for c in trial["connects"]:  # unbumped, a composition starts within 2 cm of the ready pose
+        assert c["attempts"][0]["start_error_m"] > 0.1, c
+
+
 def chair_with(estimates, *faults):
     return run_trial(load_scenario(furniture="swivel_chair", seed=0), estimates, faults=faults)
 
