@@ -88,6 +88,7 @@ class ClearanceController(Controller):
     kind: ClassVar[str] = "clearance"
     goal_type: ClassVar[str] = "none"  # its goal is unused (`goal`)
     positive: ClassVar[tuple[str, ...]] = ("influence",)
+    needs_witnesses: ClassVar[bool] = True
 
     def __post_init__(self):
         d0, safe, tol = self.influence, self.safe, self.tolerance

@@ -146,6 +146,9 @@ class Controller:
     goal_size: ClassVar[int] = 1  # entries of a joint goal
     kernel: ClassVar[int | None] = None  # its compiled task's kind in ccb.task_kernel
     positive: ClassVar[tuple[str, ...]] = ()  # the kind's own parameters that must be > 0
+    # Whether `step` reads `FrameState.witnesses` (signed distances): a diagram then feeds
+    # its ControllerSystem a `witnesses` input (`ccb.systems.clearance.WitnessSystem`).
+    needs_witnesses: ClassVar[bool] = False
 
     def __post_init__(self):
         who = self.kind or type(self).__name__

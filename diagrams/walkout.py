@@ -388,6 +388,8 @@ class WalkoutDiagram(Diagram):
                 builder, composition, controllers, kin, arm_state, settings=config.settings,
                 plant_time_step=config.time_step, end_after=config.steps, compiled=True,
             )  # fmt: skip
+            if added.witness_inputs:  # a controller reads signed distances: `clearance`
+                self._add_witnesses(builder, config, added)
             added.export(builder)
             composer, self.controllers = added.composer, added.controllers
             desired = self.plant.get_desired_state_input_port(self.arm)
@@ -399,6 +401,29 @@ class WalkoutDiagram(Diagram):
             self._exclude_robot_contacts()
         builder.ExportOutput(self.scene_graph.get_query_output_port(), "query_object")
         builder.BuildInto(self)
+
+    def _add_witnesses(self, builder, config: WalkoutConfig, added) -> None:
+        """Feed the controllers that read signed distances from one `WitnessSystem`: the
+        arm's links and the held part against the target, within the largest influence
+        distance they ask for, but the held part against its target, which the action
+        brings into contact."""
+        from ccb.systems.clearance import ClearanceQuery, WitnessSystem
+
+        readers = [s.controller for s in added.controllers.values() if s.controller.needs_witnesses]
+        reach = max(c.influence for c in readers)  # [m]
+        query = ClearanceQuery(
+            self.plant, self.scene_graph, config.robot.arm(config.arm).joints,
+            [self.target_body], reach, exclude=[(self.part_body, self.target_body)],
+        )  # fmt: skip
+        system = builder.AddSystem(WitnessSystem(query))
+        query_object = self.scene_graph.get_query_output_port()
+        builder.Connect(query_object, system.GetInputPort("query_object"))
+        builder.Connect(
+            self.plant.get_state_output_port(self.arm), system.GetInputPort("arm_state")
+        )
+        for port in added.witness_inputs:
+            builder.Connect(system.GetOutputPort("witnesses"), port)
+        added.witness_inputs = []  # connected here, not exported
 
     def set_goals(self, context, goals: dict) -> None:
         """Fix each controller's `goal_<name>` input in `context` from `goals` (name -> a

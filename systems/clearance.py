@@ -41,8 +41,10 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 
 import numpy as np
-from pydrake.geometry import HalfSpace, SceneGraph, Sphere
+from pydrake.common.value import AbstractValue
+from pydrake.geometry import HalfSpace, QueryObject, SceneGraph, Sphere
 from pydrake.multibody.tree import JacobianWrtVariable, Joint
+from pydrake.systems.framework import LeafSystem
 
 from ccb.checks import is_finite
 from ccb.controllers import Witnesses
@@ -95,6 +97,7 @@ class ClearanceQuery:
         joints = [self._joint(plant, j) for j in joints]
         if not joints:
             raise ControllerError("a clearance query needs the arm's joints")
+        self.joints = tuple(joints)
         self._columns = np.array([j.velocity_start() for j in joints])
         carried = set(plant.GetBodiesKinematicallyAffectedBy([j.index() for j in joints]))
         if moving is None:
@@ -170,12 +173,14 @@ class ClearanceQuery:
         """The arm's joints: the rows' columns."""
         return len(self._columns)
 
-    def pairs(self, plant_context) -> list[tuple]:
+    def pairs(self, plant_context, query_object=None) -> list[tuple]:
         """The kept pairs at `plant_context` (the plant's own context in a diagram with its
-        SceneGraph): (SignedDistancePair, moving GeometryId, sign), sign +1 when A moves."""
+        SceneGraph), or of `query_object` (SceneGraph's, at the same configuration):
+        (SignedDistancePair, moving GeometryId, sign), sign +1 when A moves."""
         try:
-            query = self._query_port.Eval(plant_context)
-            found = query.ComputeSignedDistancePairwiseClosestPoints(self.influence)
+            if query_object is None:
+                query_object = self._query_port.Eval(plant_context)
+            found = query_object.ComputeSignedDistancePairwiseClosestPoints(self.influence)
         except RuntimeError as e:
             first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             raise ControllerError(f"the signed distance query failed: {first}") from None
@@ -192,10 +197,11 @@ class ClearanceQuery:
                 kept.append((pair, g, sign))
         return kept
 
-    def witnesses(self, plant_context) -> Witnesses:
+    def witnesses(self, plant_context, query_object=None) -> Witnesses:
         """The signed distances [m] and rows ∂d/∂q [m/rad] of the kept pairs at
-        `plant_context`, as `Witnesses` (k may be 0)."""
-        kept = self.pairs(plant_context)
+        `plant_context` (the Jacobians' configuration; the distances' too unless
+        `query_object` gives them, see `pairs`), as `Witnesses` (k may be 0)."""
+        kept = self.pairs(plant_context, query_object)
         n = len(self._columns)
         d = np.empty(len(kept))
         rows = np.empty((len(kept), n))
@@ -215,3 +221,40 @@ class ClearanceQuery:
             for k, (i, _, normal) in enumerate(items):
                 rows[i] = normal @ J[3 * k : 3 * k + 3]
         return Witnesses(d, rows)
+
+
+class WitnessSystem(LeafSystem):
+    """`ClearanceQuery` as a Drake system: the `Witnesses` at the arm's measured state.
+
+    Inputs: `query_object`, SceneGraph's (connect `scene_graph.get_query_output_port()`);
+    `arm_state` [q (n) rad, v (n) rad/s] of the query's joints, in its order. Output:
+    `witnesses`, for the `witnesses` input of each ControllerSystem whose controller reads
+    them. The distances come from the query object, the rows' Jacobians from a context of
+    the plant of its own, at the measured q: the moving bodies' poses depend on the arm's
+    joints alone (the query refuses obstacles that move with them)."""
+
+    def __init__(self, query: ClearanceQuery):
+        super().__init__()
+        if not isinstance(query, ClearanceQuery):
+            raise ControllerError(f"a witness system wraps a ClearanceQuery, not {query!r}")
+        self.set_name("witnesses")
+        self.query = query
+        n = query.num_joints
+        self._plant_context = query.plant.CreateDefaultContext()
+        self._positions = query.plant.GetPositions(self._plant_context)  # [rad, m] buffer
+        self._starts = [j.position_start() for j in query.joints]  # the arm's, in its order
+        self._query_object = self.DeclareAbstractInputPort(
+            "query_object", AbstractValue.Make(QueryObject())
+        )
+        self._arm_state = self.DeclareVectorInputPort("arm_state", 2 * n)
+        empty = Witnesses(np.zeros(0), np.zeros((0, n)))
+        self.DeclareAbstractOutputPort(
+            "witnesses", lambda: AbstractValue.Make(empty), self._calc_witnesses
+        )
+
+    def _calc_witnesses(self, context, output: AbstractValue) -> None:
+        plant, positions = self.query.plant, self._positions
+        positions[self._starts] = self._arm_state.Eval(context)[: len(self._starts)]
+        plant.SetPositions(self._plant_context, positions)
+        query_object = self._query_object.Eval(context)
+        output.set_value(self.query.witnesses(self._plant_context, query_object))

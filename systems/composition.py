@@ -39,7 +39,7 @@ ControllerSystems feeding a NullspaceComposition. Walkouts run it.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.common.containers import namedview
@@ -350,22 +350,28 @@ class CompiledComposition(NullspaceComposition):
 @dataclass
 class AddedComposition:
     """What `add_composition` added: the composer, its controllers' systems (none when
-    compiled) and the inputs the caller connects or exports: one goal input per controller
-    and every grasp input (X_GF, one per controller system, or the compiled composer's)."""
+    compiled) and the inputs the caller connects or exports: one goal input per controller,
+    every grasp input (X_GF, one per controller system, or the compiled composer's), and
+    the `witnesses` input of each controller system that reads signed distances (connect a
+    `ccb.systems.clearance.WitnessSystem`'s output)."""
 
     composer: NullspaceComposition
     controllers: dict[str, ControllerSystem]
     goal_inputs: dict[str, InputPort]
     grasp_inputs: list[InputPort]
+    witness_inputs: list[InputPort] = field(default_factory=list)
 
     def export(self, builder: DiagramBuilder) -> None:
-        """Export the goal inputs as ``goal_<name>`` and every grasp input as one ``grasp``."""
+        """Export the goal inputs as ``goal_<name>``, every grasp input as one ``grasp``, and
+        every witnesses input, if any, as one ``witnesses``."""
         for name, port in self.goal_inputs.items():
             builder.ExportInput(port, f"goal_{name}")
-        first, *rest = self.grasp_inputs
-        grasp = builder.ExportInput(first, "grasp")
-        for port in rest:
-            builder.ConnectInput(grasp, port)
+        for ports, name in ((self.grasp_inputs, "grasp"), (self.witness_inputs, "witnesses")):
+            if ports:
+                first, *rest = ports
+                exported = builder.ExportInput(first, name)
+                for port in rest:
+                    builder.ConnectInput(exported, port)
 
 
 def add_composition(
@@ -414,4 +420,7 @@ def add_composition(
         systems[name] = system
     goals = {name: system.GetInputPort("goal") for name, system in systems.items()}
     grasps = [system.GetInputPort("grasp") for system in systems.values()]
-    return AddedComposition(composer, systems, goals, grasps)
+    witnesses = [
+        s.GetInputPort("witnesses") for s in systems.values() if s.controller.needs_witnesses
+    ]
+    return AddedComposition(composer, systems, goals, grasps, witnesses)

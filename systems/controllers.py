@@ -3,7 +3,9 @@
 `ControllerSystem` wraps one controller of Φ (`ccb.controllers`). Inputs: `arm_state`
 [q (n) rad, v (n) rad/s]; `goal`, a `FrameGoal` (X_WGoal with its symmetry about z) or, for
 joint-space controllers such as screw, a 1-vector target angle [rad]; and `grasp`, X_GF, the
-controlled frame F of the held part in the gripper frame G (identity when nothing is held).
+controlled frame F of the held part in the gripper frame G (identity when nothing is held);
+and for a controller that reads signed distances (`needs_witnesses`: `clearance`)
+`witnesses`, the `Witnesses` at the arm's state (`ccb.systems.clearance.WitnessSystem`).
 Outputs: `task` (the TaskStep), `command` (its own Δq = J⁺ dx [rad]), `jacobian`,
 `potential` [φ, φ̃] and `converged` (1.0 when met). A NaN or infinite task gives a zero
 `command` (the composition turns it into no step as well).
@@ -11,6 +13,7 @@ Outputs: `task` (the TaskStep), `command` (its own Δq = J⁺ dx [rad]), `jacobi
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -18,7 +21,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, Context_, LeafSystem
 
-from ccb.controllers import Controller, FrameGoal, TaskStep
+from ccb.controllers import Controller, FrameGoal, TaskStep, Witnesses
 from ccb.errors import ControllerError
 from ccb.nullspace import damped_pinv
 from ccb.systems.kinematics import ArmKinematics
@@ -49,6 +52,10 @@ class ControllerSystem(LeafSystem):
                 "goal", AbstractValue.Make(FrameGoal(np.eye(4)))
             )
         self._grasp = self.DeclareAbstractInputPort("grasp", AbstractValue.Make(RigidTransform()))
+        self._witnesses = None
+        if controller.needs_witnesses:  # its signed distances, from a WitnessSystem
+            empty = Witnesses(np.zeros(0), np.zeros((0, kinematics.num_joints)))
+            self._witnesses = self.DeclareAbstractInputPort("witnesses", AbstractValue.Make(empty))
         self._n = n
         self._scalar_goal = controller.goal_type == "joint" and controller.goal_length(n) == 1
         placeholder = TaskStep(np.zeros((1, n)), np.zeros(1), 0.0, 0.0, False)
@@ -69,6 +76,8 @@ class ControllerSystem(LeafSystem):
     def _calc_task(self, context, output: AbstractValue) -> None:
         q = self._arm_state.Eval(context)[: self._n]
         frame = self._kin.frame_state(q, self._grasp.Eval(context))
+        if self._witnesses is not None:
+            frame = dataclasses.replace(frame, witnesses=self._witnesses.Eval(context))
         output.set_value(self.controller.step(frame, self._goal_value(context)))
 
     def task(self, context) -> TaskStep:

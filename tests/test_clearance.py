@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 import pytest
+from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RollPitchYaw
 
 from ccb.clearance import ClearanceController
@@ -409,3 +410,65 @@ def test_bad_queries_are_refused_at_construction():
     ClearanceQuery(plant, scene_graph, ["j"], [world], 0.1, moving=[link], exclude=[(link, world)])
     plant, scene_graph, link, _, _, _ = _pendulum(Sphere(0.05))
     ClearanceQuery(plant, scene_graph, ["j"], [plant.world_body()], 0.1)  # sphere: supported
+
+
+# --- in a diagram: the WitnessSystem feeding a composition ------------------------------
+
+
+def _clearance_walkout(influence: float = 0.3):
+    from ccb.diagrams.walkout import WalkoutConfig, WalkoutWorker
+
+    controllers = {"pos": PositionController(tolerance=0.005), "clearance": ClearanceController(
+        influence=influence, safe=0.01)}  # fmt: skip
+    return WalkoutWorker(WalkoutConfig(furniture="table", action="screw"), controllers=controllers)
+
+
+def test_a_walkout_diagram_feeds_the_clearance_its_witnesses():
+    """The composition's ControllerSystem reads the WitnessSystem's output, which is the
+    query's witnesses at the diagram's state: the arm's and the held leg's pairs against the
+    target (the table top), but not the leg against it (the action's own contact)."""
+    from ccb.composition import Composition
+    from ccb.diagrams.walkout import WalkoutDiagram
+    from ccb.systems.clearance import ClearanceQuery
+    from ccb.systems.composition import CompiledComposition
+
+    worker = _clearance_walkout()
+    config, task = worker.config, worker.task
+    diagram = WalkoutDiagram(config, task, Composition.parse("pos ◁ clearance"), worker.controllers)
+    assert not isinstance(diagram.composer, CompiledComposition)  # a Python step
+    context = diagram.CreateDefaultContext()
+    plant_context = diagram.plant.GetMyMutableContextFromRoot(context)
+    arm = config.robot.arm(config.arm)
+    q = np.array(arm.neutral)
+    diagram.plant.SetPositions(plant_context, diagram.arm, q)
+    X_WG = diagram.plant.GetFrameByName(arm.gripper).CalcPoseInWorld(plant_context)
+    tilt = RollPitchYaw(0.3, math.pi / 2 - 0.35, 0.2)  # as `_beside_hand`: unique pairs
+    diagram.set_target_pose(
+        plant_context, RigidTransform(tilt, X_WG.translation() + [0.14, 0, -0.1])
+    )
+    site = FrameGoal(np.eye(4))
+    diagram.GetInputPort("goal_pos").FixValue(context, AbstractValue.Make(site))
+    diagram.GetInputPort("goal_clearance").FixValue(context, AbstractValue.Make(site))
+    diagram.GetInputPort("grasp").FixValue(context, AbstractValue.Make(RigidTransform()))
+    system = diagram.controllers["clearance"]
+    task_step = system.task(system.GetMyContextFromRoot(context))
+    expected = ClearanceQuery(
+        diagram.plant, diagram.scene_graph, arm.joints, [diagram.target_body], 0.3,
+        exclude=[(diagram.part_body, diagram.target_body)],
+    ).witnesses(plant_context)  # fmt: skip
+    active = expected.d < 0.3
+    assert active.sum() >= 2
+    np.testing.assert_allclose(task_step.J, expected.rows[active], atol=1e-12)
+    everything = ClearanceQuery(
+        diagram.plant, diagram.scene_graph, arm.joints, [diagram.target_body], 0.3
+    ).witnesses(plant_context)
+    assert len(everything.d) > len(expected.d)  # the leg's own pairs, left out
+
+
+def test_a_dynamic_walkout_runs_a_composition_with_clearance():
+    """A real walkout (Simulator, SAP, dt 0.05 s) of pos under clearance from a sampled
+    start ends in an outcome (met, partial or bad progress), not a fault."""
+    worker = _clearance_walkout(influence=0.05)
+    result = worker.run("pos ◁ clearance", index=0, seed=3)
+    assert result.outcome.value in ("met", "partial", "bad_progress"), result
+    assert result.updates >= 1
