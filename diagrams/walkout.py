@@ -64,7 +64,7 @@ import numbers
 import time
 import traceback
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -402,20 +402,26 @@ class WalkoutDiagram(Diagram):
         builder.ExportOutput(self.scene_graph.get_query_output_port(), "query_object")
         builder.BuildInto(self)
 
-    def _add_witnesses(self, builder, config: WalkoutConfig, added) -> None:
-        """Feed the controllers that read signed distances from one `WitnessSystem`: the
-        arm's links and the held part against the target, within the largest influence
-        distance they ask for, but the held part against its target, which the action
-        brings into contact."""
-        from ccb.systems.clearance import ClearanceQuery, WitnessSystem
+    def clearance_query(self, config: WalkoutConfig, controllers):
+        """The `ClearanceQuery` of a walkout on this diagram's plant: the arm's links and the
+        held part against the target, within the largest influence distance [m] of those of
+        `controllers` that read signed distances, but the held part against its target,
+        which the action brings into contact."""
+        from ccb.systems.clearance import ClearanceQuery
 
-        readers = [s.controller for s in added.controllers.values() if s.controller.needs_witnesses]
-        reach = max(c.influence for c in readers)  # [m]
-        query = ClearanceQuery(
+        reach = max(c.influence for c in controllers if c.needs_witnesses)  # [m]
+        return ClearanceQuery(
             self.plant, self.scene_graph, config.robot.arm(config.arm).joints,
             [self.target_body], reach, exclude=[(self.part_body, self.target_body)],
         )  # fmt: skip
-        system = builder.AddSystem(WitnessSystem(query))
+
+    def _add_witnesses(self, builder, config: WalkoutConfig, added) -> None:
+        """Feed the controllers that read signed distances from one `WitnessSystem` of the
+        walkout's `clearance_query`."""
+        from ccb.systems.clearance import WitnessSystem
+
+        readers = [s.controller for s in added.controllers.values()]
+        system = builder.AddSystem(WitnessSystem(self.clearance_query(config, readers)))
         query_object = self.scene_graph.get_query_output_port()
         builder.Connect(query_object, system.GetInputPort("query_object"))
         builder.Connect(
@@ -598,6 +604,7 @@ class WalkoutWorker:
         X_TS = self._checker.plant.GetFrameByName(self.task.target_site).GetFixedPoseInBodyFrame()
         self._X_ST = X_TS.inverse()  # the target's body in its site frame
         self._runs: dict[Composition, _Run] = {}
+        self._queries: dict = {}  # influence [m] -> the sampler plant's ClearanceQuery
 
     # --- sampling ---------------------------------------------------------------------
 
@@ -898,7 +905,7 @@ class WalkoutWorker:
         """`composition` from arm angles q [rad] and velocities v [rad/s] (None: at rest)
         for at most `steps` updates: (Progress, q_end, v_end)."""
         if self.config.fidelity == "kinematic":
-            progress, q_end = self._run_kinematic(composition, q, goals, steps)
+            progress, q_end = self._run_kinematic(composition, q, goals, X_WT, steps)
             return progress, q_end, None
         return self._run_dynamic(composition, q, goals, X_WT, path, v, steps)
 
@@ -920,9 +927,10 @@ class WalkoutWorker:
                 )
         return q_start, q_goal, _checked_pose(X_WT, "a start's target pose X_WT")
 
-    def _run_kinematic(self, composition: Composition, q_start, goals, steps: int):
+    def _run_kinematic(self, composition: Composition, q_start, goals, X_WT, steps: int):
         """Integrate the composed command with perfect tracking, no dynamics or contact, for
-        at most `steps` updates: (Progress, q_end)."""
+        at most `steps` updates: (Progress, q_end). Controllers that read signed distances
+        get them from the sampler's plant (the whole robot, the target at X_WT)."""
         kin = self.kinematics
         composer = Composer(kin.q_lo, kin.q_hi, kin.v_max, self.config.settings)
         controllers = [self.controllers[n] for n in composition.priority]
@@ -939,12 +947,33 @@ class WalkoutWorker:
             return progress, q
         pairs = [(c.step, goals[n]) for c, n in zip(controllers, composition.priority, strict=True)]
         frame_state, compose, X_GF = kin.frame_state, composer.step, self.X_GF
+        witnesses = self._witnesses_at(controllers, X_WT)
         for _ in range(steps):
             frame = frame_state(q, X_GF)
+            if witnesses is not None:
+                frame = replace(frame, witnesses=witnesses(q))
             q = q + compose([step(frame, goal) for step, goal in pairs], q, progress)
             if progress.done:
                 break
         return progress, q
+
+    def _witnesses_at(self, controllers, X_WT):
+        """None when none of `controllers` reads signed distances; else a function of arm
+        angles q [rad] to the `Witnesses` there, on the sampler's plant with the target at
+        X_WT (its query built once per influence distance)."""
+        if not any(c.needs_witnesses for c in controllers):
+            return None
+        reach = max(c.influence for c in controllers if c.needs_witnesses)
+        if (query := self._queries.get(reach)) is None:
+            query = self._queries[reach] = self._checker.clearance_query(self.config, controllers)
+        plant, ctx, arm = self._checker.plant, self._checker_plant, self._checker.arm
+        self._checker._set_target_pose(ctx, X_WT)
+
+        def at(q):
+            plant.SetPositions(ctx, arm, q)
+            return query.witnesses(ctx)
+
+        return at
 
     def _simulation(self, composition: Composition) -> _Run:
         if (run := self._runs.get(composition)) is None:

@@ -465,10 +465,20 @@ def test_a_walkout_diagram_feeds_the_clearance_its_witnesses():
     assert len(everything.d) > len(expected.d)  # the leg's own pairs, left out
 
 
-def test_a_dynamic_walkout_runs_a_composition_with_clearance():
-    """A real walkout (Simulator, SAP, dt 0.05 s) of pos under clearance from a sampled
-    start ends in an outcome (met, partial or bad progress), not a fault."""
+@pytest.mark.parametrize("fidelity", ["dynamic", "kinematic"])
+def test_a_walkout_runs_a_composition_with_clearance(fidelity):
+    """A real walkout of pos under clearance from a sampled start (dynamic: Simulator, SAP,
+    dt 0.05 s; kinematic: the witnesses from the sampler's plant) ends in an outcome (met,
+    partial or bad progress), not a fault."""
+    from dataclasses import replace
+
+    from ccb.diagrams.walkout import WalkoutWorker
+
     worker = _clearance_walkout(influence=0.05)
-    result = worker.run("pos ◁ clearance", index=0, seed=3)
-    assert result.outcome.value in ("met", "partial", "bad_progress"), result
-    assert result.updates >= 1
+    worker = WalkoutWorker(
+        replace(worker.config, fidelity=fidelity), controllers=worker.controllers
+    )
+    for index in range(2):
+        result = worker.run("pos ◁ clearance", index=index, seed=3)
+        assert result.outcome.value in ("met", "partial", "bad_progress"), result
+        assert result.updates >= 1
