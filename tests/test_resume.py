@@ -22,7 +22,9 @@ from ccb.estimates import load_estimates
 from ccb.io import atomic_write_json, atomic_write_text
 
 TIMING = {"seconds", "wall_s", "execution_s", "planning_s", "selection_s"}
-N = 40  # walkouts per composition: 2 compositions, chunks of 10, so 8 checkpoint writes
+# Walkouts per composition: 2 compositions, chunks of 10, so 8 checkpoint writes, dynamic so
+# that they come about 50 ms apart on a fast host (kinematic, 12 ms: a kill could miss them).
+N = 40
 
 
 def untimed(data):
@@ -75,7 +77,7 @@ def finish(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
 
 def estimate_args(out: Path) -> list[str]:
     return [
-        "estimate", "insert", "--walkouts", str(N), "--fidelity", "kinematic", "--workers", "2",
+        "estimate", "insert", "--walkouts", str(N), "--fidelity", "dynamic", "--workers", "2",
         "--seed", "0", "--quiet", "--out", str(out),
     ]  # fmt: skip
 

@@ -62,7 +62,10 @@ def test_a_second_writer_fails_at_once_naming_the_process_that_holds_the_run(tmp
 
 def test_two_ccb_processes_on_one_out_the_second_is_refused(tmp_path):
     out = tmp_path / "screw.json"
-    args = ("estimate", "screw", "--walkouts", "4", "--fidelity", "dynamic", "--workers", "1")
+    # Enough walkouts that the first run outlasts the second's start (about 2 s) on a fast
+    # host: 4 of each composition, 0.7 s in all, did not.
+    n = 60
+    args = ("estimate", "screw", "--walkouts", str(n), "--fidelity", "dynamic", "--workers", "1")
     first = subprocess.Popen(
         [sys.executable, "-m", "ccb.cli", *args, "--seed", "1", "--quiet", "--out", str(out)],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
@@ -80,7 +83,7 @@ def test_two_ccb_processes_on_one_out_the_second_is_refused(tmp_path):
         first.kill()
         first.wait()
     held, walkouts = read_checkpoint(ckpt)
-    assert held["seed"] == 1 and len(walkouts) == 6 * 4  # the first run's, all of them
+    assert held["seed"] == 1 and len(walkouts) == 6 * n  # the first run's, all of them
     assert all(w.seed == walkout_seed(1, w.composition_label, w.index) for w in walkouts)
 
 

@@ -17,7 +17,9 @@ import pytest
 
 pytestmark = pytest.mark.skipif(not Path("/proc/self/environ").exists(), reason="needs /proc")
 
-N = 50  # walkouts per composition: 2 compositions, chunks of 10, 2 workers
+# Walkouts per composition (2 compositions, chunks of 10, 2 workers): enough that the run
+# outlasts the signal on a fast host (100 walkouts, 0.6 s in all, ended first).
+N = 300
 MARK = "CCB_SIGNAL_TEST"  # an environment variable every descendant inherits
 STARTED_TIMEOUT = 90.0  # [s] until the checkpoint holds a few walkouts (pool start ~5-15 s)
 EXIT_TIMEOUT = 15.0  # [s] for ccb to exit after the signal
