@@ -73,8 +73,9 @@ class WalkoutResult:
     and at the end (dimensionless composed potential), controller updates used, wall time
     [s], the error text when it ``failed``, the arm's angles at the start and at the goal,
     q and q' [rad] (the state it ran from: what a conditioned estimate learns from; None
-    when not recorded, as in files written before them), and for a chain the labels of
-    the stages that ran."""
+    when not recorded, as in files written before them), for a chain the labels of the
+    stages that ran, and with obstacles (``WalkoutConfig.obstacles``) the controller updates
+    at which the arm or the held part touched one (`collisions`)."""
 
     composition_label: str
     index: int
@@ -88,6 +89,7 @@ class WalkoutResult:
     q_start: tuple[float, ...] | None = None
     q_goal: tuple[float, ...] | None = None
     stages: tuple[str, ...] | None = None  # a chain's stages that ran, in order
+    collisions: int | None = None  # updates in contact with an obstacle (None: no obstacles)
 
     def __post_init__(self) -> None:
         if self.stages is not None:
@@ -110,6 +112,9 @@ class WalkoutResult:
         try:  # numpy scalars become plain numbers, so results always serialise
             for key in ("index", "seed", "updates"):
                 object.__setattr__(self, key, operator.index(getattr(self, key)))
+            if self.collisions is not None:
+                key = "collisions"
+                object.__setattr__(self, key, operator.index(self.collisions))
             for key in (*_PHI, "seconds"):
                 object.__setattr__(self, key, float(getattr(self, key)))
         except (TypeError, ValueError):
@@ -133,6 +138,8 @@ class WalkoutResult:
                 del d[key]
             else:
                 d[key] = list(d[key])
+        if d["collisions"] is None:
+            del d["collisions"]
         return d
 
     @classmethod
@@ -144,8 +151,12 @@ class WalkoutResult:
             data,
             "a walkout result",
             [f.name for f in fields(cls)],
-            optional=("error", *_STATE, "stages"),
+            optional=("error", *_STATE, "stages", "collisions"),
         )
+        if "collisions" in data:
+            _int(data["collisions"], "walkout 'collisions'")
+            if data["collisions"] < 0:
+                raise EstimatesError("a walkout's collisions must be >= 0.")
         for key in (*_STATE, "stages"):
             if key in data and not isinstance(data[key], list):
                 raise EstimatesError(f"walkout '{key}' must be a list.")

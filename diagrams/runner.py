@@ -100,6 +100,8 @@ def config_record(config: WalkoutConfig) -> dict:
         "robot": {"name": robot.name, "sha256": robot.fingerprint},
     }
     del record["plant"]  # the default, always (`run_walkouts`)
+    if not record["obstacles"]:  # as the checkpoints of before obstacles hold it
+        del record["obstacles"]
     return record
 
 

@@ -21,6 +21,13 @@ arise; with it, uniform random walkouts mostly measure Baxter's self-collision c
 (the README's walkout notes give the figures). The paper attributes its failures to joint
 limits and collisions between objects.
 
+Clutter: with ``WalkoutConfig.obstacles`` = K, K boxes are placed across the held part's
+path from its start to its goal, clear of both (`ccb.diagrams.obstacles`), and each result
+counts the updates at which the arm or the held part touched one (`collisions`; kinematic
+walkouts pass through them and count the same). A controller that reads signed distances
+(`clearance`) gets them against the target and the obstacles, from a `WitnessSystem` in
+the walkout diagram, or from the sampler's plant in kinematic walkouts.
+
 Fidelity:
 
 - ``dynamic``: a walkout plant reduced to what a walkout needs: the robot with only the
@@ -117,6 +124,8 @@ from ccb.systems.composition import add_composition
 from ccb.systems.controllers import ControllerSystem
 from ccb.systems.kinematics import ArmKinematics
 
+from . import obstacles as clutter
+
 TARGET_ANCHOR = "target_anchor"  # the world frame the target is welded to
 READY_TRIES = 3  # ready starts drawn near one goal before another goal is drawn
 
@@ -174,6 +183,7 @@ class WalkoutConfig:
     ready_distance: tuple[float, float] = tuple(WalkoutSettings().ready_distance)  # [m]
     ready_noise: float = DEFAULT_READY_NOISE  # [rad] ready starts: each joint off by U[-n, n]
     plant: WalkoutPlant = field(default_factory=WalkoutPlant)  # contact; studies only
+    obstacles: int = 0  # K boxes placed near the held part's path (`ccb.diagrams.obstacles`)
 
     def __post_init__(self) -> None:
         """Store numpy numbers as Python's and a sequence `ready_distance` as a tuple, so the
@@ -228,6 +238,15 @@ class WalkoutConfig:
                 raise ControllerError(f"{name} must be a positive integer, not {value!r}")
         if not (is_finite(self.time_step) and self.time_step > 0):
             raise ControllerError(f"the time step must be positive, not {self.time_step!r}")
+        k = self.obstacles
+        if (
+            isinstance(k, bool)
+            or not isinstance(k, numbers.Integral)
+            or not 0 <= k <= clutter.MAX_OBSTACLES
+        ):
+            raise ControllerError(
+                f"obstacles must be an integer in [0, {clutter.MAX_OBSTACLES}], not {k!r}"
+            )
         if not isinstance(self.plant, WalkoutPlant):
             raise ControllerError(f"plant must be a WalkoutPlant, not {self.plant!r}")
         if not isinstance(self.settings, ComposerSettings):
@@ -325,6 +344,7 @@ def _build_plant(builder, config: WalkoutConfig, task: ConnectTask, run: bool = 
     anchor = FixedOffsetFrame(TARGET_ANCHOR, plant.world_frame(), X_WT or RigidTransform())
     anchor = plant.AddFrame(anchor)
     plant.WeldFrames(anchor, plant.GetBodyByName(task.target, target).body_frame())
+    clutter.add_obstacles(plant, parser, config.obstacles)
     plant.Finalize()
     _replace_contact_properties(plant, scene_graph, options)
     if not run:  # sampled starts and goals must clear even the torso's convex hull
@@ -376,6 +396,12 @@ class WalkoutDiagram(Diagram):
         self.plant, self.scene_graph, (self.arm, self.part_body, self.target_body) = _build_plant(
             builder, config, task, composition is not None, X_WT
         )
+        self.obstacle_bodies = tuple(
+            self.plant.GetBodyByName(clutter.name(k)) for k in range(config.obstacles)
+        )
+        self.obstacle_geometries = frozenset(
+            g for b in self.obstacle_bodies for g in self.plant.GetCollisionGeometriesForBody(b)
+        )
         self.composer = None
         self.controllers: dict[str, ControllerSystem] = {}  # empty when compiled
         self.goal_names = () if composition is None else composition.priority
@@ -404,15 +430,16 @@ class WalkoutDiagram(Diagram):
 
     def clearance_query(self, config: WalkoutConfig, controllers):
         """The `ClearanceQuery` of a walkout on this diagram's plant: the arm's links and the
-        held part against the target, within the largest influence distance [m] of those of
-        `controllers` that read signed distances, but the held part against its target,
-        which the action brings into contact."""
+        held part against the target and the obstacles, within the largest influence
+        distance [m] of those of `controllers` that read signed distances, but the held part
+        against its target, which the action brings into contact."""
         from ccb.systems.clearance import ClearanceQuery
 
         reach = max(c.influence for c in controllers if c.needs_witnesses)  # [m]
         return ClearanceQuery(
             self.plant, self.scene_graph, config.robot.arm(config.arm).joints,
-            [self.target_body], reach, exclude=[(self.part_body, self.target_body)],
+            [self.target_body, *self.obstacle_bodies], reach,
+            exclude=[(self.part_body, self.target_body)],
         )  # fmt: skip
 
     def _add_witnesses(self, builder, config: WalkoutConfig, added) -> None:
@@ -453,6 +480,16 @@ class WalkoutDiagram(Diagram):
     def _set_target_pose(self, plant_context, X_WT: RigidTransform) -> None:
         """`set_target_pose` of a pose known to be good (sampled, or checked at the start)."""
         self.plant.GetFrameByName(TARGET_ANCHOR).SetPoseInParentFrame(plant_context, X_WT)
+
+    def obstacle_contacts(self, context) -> int:
+        """The contacts (penetrating point pairs) between an obstacle and anything else in
+        this diagram's `context`: the arm, the held part (the target and the obstacles are
+        welded to the world, so never in contact with each other)."""
+        if not self.obstacle_geometries:
+            return 0
+        query = self.GetOutputPort("query_object").Eval(context)
+        mine = self.obstacle_geometries
+        return sum(p.id_A in mine or p.id_B in mine for p in query.ComputePointPairPenetration())
 
     def _exclude_robot_contacts(self) -> None:
         """Let the moving arm pass through itself and the held part (see the module note)."""
@@ -605,6 +642,8 @@ class WalkoutWorker:
         self._X_ST = X_TS.inverse()  # the target's body in its site frame
         self._runs: dict[Composition, _Run] = {}
         self._queries: dict = {}  # influence [m] -> the sampler plant's ClearanceQuery
+        self._placed: tuple = ()  # the running walkout's obstacle poses (`_place_obstacles`)
+        self._collisions = 0  # its updates in contact with one
 
     # --- sampling ---------------------------------------------------------------------
 
@@ -778,14 +817,19 @@ class WalkoutWorker:
         q_goal, X_WT)` gives (Progress, the stages that ran or None). A fault is a failed
         result; a bug raises with the walkout named in a note (`run`)."""
         started, state = time.perf_counter(), None
+        self._placed, self._collisions = (), 0  # this walkout's obstacles, and their count
         try:
+            if self.config.obstacles:  # starts and goals are drawn as without them
+                clutter.set_poses(self._checker.plant, self._checker_plant, ())
             q_start, q_goal, X_WT = start or self.sample(np.random.default_rng(wseed))
             state = (q_start, q_goal)
             self.kinematics.check_reachable(self.site_pose(q_goal).translation(), self.X_GF)
+            self._placed = self._place_obstacles(wseed, q_start, q_goal, X_WT)
             progress, ran = body(q_start, q_goal, X_WT)
             return WalkoutResult(
                 label, index, wseed, _outcome(progress), progress.phi_start, progress.phi,
                 progress.updates, time.perf_counter() - started, None, *_state(state), ran,
+                collisions=self._collisions if self.config.obstacles else None,
             )  # fmt: skip
         except Exception as e:  # a fault is a failed walkout; a bug ends the run
             if not is_walkout_fault(e):
@@ -797,6 +841,43 @@ class WalkoutWorker:
                 time.perf_counter() - started, error or traceback.format_exc(limit=1),
                 *_state(state),
             )  # fmt: skip
+
+    def _place_obstacles(self, wseed: int, q_start, q_goal, X_WT) -> tuple:
+        """The walkout's obstacle poses (`ccb.diagrams.obstacles`), each clear of the arm and
+        the held part at the start and at the goal, drawn from the walkout seed's obstacle
+        stream; left placed in the sampler's context. A ModelError (a failed walkout) when
+        one finds no such place in the sample tries."""
+        if not (count := self.config.obstacles):
+            return ()
+        rng = np.random.default_rng([wseed, clutter.STREAM])
+        p_start, p_goal = (self.site_pose(q).translation() for q in (q_start, q_goal))
+        plant, ctx, checker = self._checker.plant, self._checker_plant, self._checker
+        checker._set_target_pose(ctx, X_WT)
+        placed: list = []
+        for k in range(count):
+            for _ in range(self.config.sample_tries):
+                X = clutter.candidate(rng, p_start, p_goal)
+                clutter.set_poses(plant, ctx, [*placed, X])
+                if not any(self.touches_obstacle(q) for q in (q_start, q_goal)):
+                    placed.append(X)
+                    break
+            else:
+                raise ModelError(
+                    f"no place for obstacle {k} clear of the start and the goal in "
+                    f"{self.config.sample_tries} draws"
+                )
+        return tuple(placed)
+
+    @property
+    def obstacle_poses(self) -> tuple:
+        """The obstacles of the last walkout, X_WO each (RigidTransforms; () without)."""
+        return self._placed
+
+    def touches_obstacle(self, q) -> bool:
+        """Whether the arm at q [rad] or its held part touches an obstacle of the last
+        walkout (the sampler's plant, the target and the obstacles as it placed them)."""
+        self._checker.plant.SetPositions(self._checker_plant, self._checker.arm, q)
+        return self._checker.obstacle_contacts(self._checker_context) > 0
 
     def run_recovery(self, index: int, seed: int, policy) -> WalkoutResult:
         """The recovery selector's walkout from paired start `index` (as `run(...,
@@ -936,12 +1017,18 @@ class WalkoutWorker:
         controllers = [self.controllers[n] for n in composition.priority]
         q = np.array(q_start, dtype=float)
         progress = Progress()
+        counting = bool(self.config.obstacles)
+        if counting:  # the sampler's context: the target and this walkout's obstacles
+            self._checker._set_target_pose(self._checker_plant, X_WT)
+            clutter.set_poses(self._checker.plant, self._checker_plant, self._placed)
         if CompiledUpdate.supports(controllers):  # the hot path: one compiled call an update
             compiled = CompiledUpdate(composer, controllers, kin.chain)
             tasks = compiled.pack([goals[n] for n in composition.priority])
             X_GF = self.X_GF.GetAsMatrix4()
             for _ in range(steps):
                 q = q + compiled.update(q, q, X_GF, tasks, progress)[0]
+                if counting:
+                    self._collisions += self.touches_obstacle(q)
                 if progress.done:
                     break
             return progress, q
@@ -953,6 +1040,8 @@ class WalkoutWorker:
             if witnesses is not None:
                 frame = replace(frame, witnesses=witnesses(q))
             q = q + compose([step(frame, goal) for step, goal in pairs], q, progress)
+            if counting:
+                self._collisions += self.touches_obstacle(q)
             if progress.done:
                 break
         return progress, q
@@ -968,6 +1057,7 @@ class WalkoutWorker:
             query = self._queries[reach] = self._checker.clearance_query(self.config, controllers)
         plant, ctx, arm = self._checker.plant, self._checker_plant, self._checker.arm
         self._checker._set_target_pose(ctx, X_WT)
+        clutter.set_poses(plant, ctx, self._placed)
 
         def at(q):
             plant.SetPositions(ctx, arm, q)
@@ -1000,6 +1090,8 @@ class WalkoutWorker:
         v0 = np.zeros(len(q_start)) if v_start is None else v_start
         d.plant.SetVelocities(run.plant_context, d.arm, v0)
         d._set_target_pose(run.plant_context, X_WT)
+        if self.config.obstacles:
+            clutter.set_poses(d.plant, run.plant_context, self._placed)
         d.set_goals(context, goals)
         composer = d.composer
         steps = self.config.steps if steps is None else min(steps, self.config.steps)
@@ -1011,8 +1103,22 @@ class WalkoutWorker:
                     path.append(d.plant.GetPositions(run.plant_context, d.arm))
             return EventStatus.DidNothing()
 
-        # The composition ends the run at its last update (`end_after`): no monitor to call.
-        if path is None:
+        counted = [0]  # update instants seen by `count`
+
+        def count(root):  # the updates at which the arm or its part touches an obstacle
+            if path is not None:
+                record(root)
+            if (k := round(root.get_time() / period)) > counted[0]:
+                if abs(root.get_time() - k * period) < 1e-6 * period:
+                    counted[0] = k
+                    self._collisions += d.obstacle_contacts(context) > 0
+            return EventStatus.DidNothing()
+
+        # The composition ends the run at its last update (`end_after`): no monitor to call,
+        # unless a path is recorded or obstacle contacts are counted.
+        if self.config.obstacles:
+            run.simulator.set_monitor(count)
+        elif path is None:
             run.simulator.clear_monitor()
         else:
             run.simulator.set_monitor(record)
