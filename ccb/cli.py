@@ -360,6 +360,7 @@ def _add_estimate(sub) -> None:
         MAX_WALKOUTS,
         MAX_WORKERS,
     )
+    from ccb.settings import MAX_OBSTACLES
 
     p = sub.add_parser("estimate", help="estimate P̂(s'|s,a) of every composition of an action")
     p.add_argument("action", help="a connect action of the basis (insert, screw)")
@@ -409,6 +410,10 @@ def _add_estimate(sub) -> None:
     p.add_argument(
         "--recovery", action="store_true",
         help="estimate the recovery chains (the escape, then each composition) instead",
+    )  # fmt: skip
+    p.add_argument(
+        "--obstacles", type=_integer(0, MAX_OBSTACLES), default=0, metavar="K",
+        help="boxes placed across each walkout's path; the table counts their contacts",
     )  # fmt: skip
     p.add_argument(
         "--records", type=_path, metavar="FILE",
@@ -510,7 +515,7 @@ def _run_estimate(args) -> dict:
         seed=args.seed, steps=args.steps, starts=args.starts, ready_noise=args.ready_noise,
         time_step=args.time_step, furniture=args.furniture,
         furniture_path=tuple(map(str, args.furniture_path or ())), recovery=args.recovery,
-        adaptive=adaptive,
+        adaptive=adaptive, obstacles=args.obstacles,
     )  # fmt: skip
     from ccb.diagrams.scenario import load_scenario
 

@@ -181,7 +181,8 @@ class WalkoutResult:
 class Estimate:
     """P̂ of one composition over n walkouts: the mean Eq. 1 score ``p_hat`` and its interval,
     the count and Wilson interval of met walkouts, the other outcome counts (met +
-    bad_progress + partial + failed = n), mean controller updates and total seconds."""
+    bad_progress + partial + failed = n), mean controller updates and total seconds, and with
+    obstacles the mean `collisions` of the walkouts that ran (None: no obstacles)."""
 
     label: str
     priority: tuple[str, ...]
@@ -195,6 +196,7 @@ class Estimate:
     failed: int
     mean_updates: float
     seconds: float
+    collisions: float | None = None  # updates touching an obstacle, per walkout
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "priority", tuple(self.priority))
@@ -226,6 +228,7 @@ class Estimate:
             raise EstimatesError(f"walkout index {repeated[0]} of '{comp.label}' appears twice.")
         n, counts = len(results), Counter(r.outcome for r in results)
         scores = [r.score for r in results]
+        touched = [r.collisions for r in results if r.collisions is not None]
         return cls(
             label=comp.label,
             priority=comp.priority,
@@ -239,11 +242,15 @@ class Estimate:
             failed=counts[Outcome.FAILED],
             mean_updates=math.fsum(r.updates for r in results) / n,
             seconds=math.fsum(r.seconds for r in results),
+            collisions=math.fsum(touched) / len(touched) if touched else None,
         )
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON data: every field, with its tuples as lists."""
+        """Plain JSON data: every field, with its tuples as lists (no `collisions` without
+        obstacles, as before them)."""
         d = {f.name: getattr(self, f.name) for f in fields(self)}
+        if d["collisions"] is None:
+            del d["collisions"]
         return {
             **d,
             "priority": list(self.priority),
@@ -280,6 +287,8 @@ def _check_estimate(e: Estimate) -> None:
     for key in ("mean_updates", "seconds"):
         if _num(getattr(e, key), f"{key} of '{e.label}'") < 0:
             raise EstimatesError(f"{key} of '{e.label}' is negative.")
+    if e.collisions is not None and _num(e.collisions, f"collisions of '{e.label}'") < 0:
+        raise EstimatesError(f"collisions of '{e.label}' is negative.")
 
 
 # ---- an adaptive run --------------------------------------------------------------------
@@ -353,6 +362,7 @@ _TABLE_KEYS = (
     "time_step",
     "robot",
     "adaptive",
+    "obstacles",
 )
 
 
@@ -376,6 +386,7 @@ class EstimateTable:
     time_step: float | None = None  # [s] the dynamic walkout plant's step (None: not recorded)
     robot: str = ROBOT  # "<robot>/<arm>" the walkouts ran on
     adaptive: AdaptiveRecord | None = None
+    obstacles: int = 0  # K: clutter boxes per walkout (`WalkoutConfig.obstacles`)
     _ranked: tuple[Estimate, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -389,8 +400,10 @@ class EstimateTable:
                     f"the table's {key} {getattr(self, key)!r} is unknown; ccb makes "
                     f"{', '.join(known)}."
                 )
-        for key in ("steps", "seed", "walkouts_per_composition"):
+        for key in ("steps", "seed", "walkouts_per_composition", "obstacles"):
             _int(getattr(self, key), f"the table's '{key}'")
+        if self.obstacles < 0:
+            raise EstimatesError("the table's 'obstacles' must be >= 0.")
         if self.steps < 1 or self.seed < 0:
             raise EstimatesError("the table's 'steps' must be >= 1 and its 'seed' >= 0.")
         dt = self.time_step
@@ -459,6 +472,7 @@ class EstimateTable:
         time_step: float | None = None,
         robot: str = ROBOT,
         adaptive: AdaptiveRecord | None = None,
+        obstacles: int = 0,
     ) -> EstimateTable:
         """Group ``results`` by composition over ``basis.action_space(action)``; every
         composition needs walkouts, and a walkout of any other composition is refused.
@@ -476,17 +490,20 @@ class EstimateTable:
         return cls(
             action, method, fidelity, steps, seed, estimates, basis.hash,
             walkouts_per_composition=n, starts=starts, time_step=time_step, robot=robot,
-            adaptive=adaptive,
+            adaptive=adaptive, obstacles=obstacles,
         )  # fmt: skip
 
     # ---- files --------------------------------------------------------------------------
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON data, the estimates as their own dicts: the inverse of :meth:`from_dict`.
-        A fixed-n table has no ``adaptive`` key, as before adaptive runs existed."""
-        d = {key: getattr(self, key) for key in _TABLE_KEYS if key != "adaptive"}
+        A fixed-n table has no ``adaptive`` key, as before adaptive runs existed, and one
+        without obstacles no ``obstacles``."""
+        d = {key: getattr(self, key) for key in _TABLE_KEYS if key not in ("adaptive", "obstacles")}
         if self.adaptive is not None:
             d["adaptive"] = self.adaptive.to_dict()
+        if self.obstacles:
+            d["obstacles"] = self.obstacles
         return {**d, "estimates": [e.to_dict() for e in self.estimates]}
 
     def to_json(self) -> str:
@@ -507,15 +524,16 @@ class EstimateTable:
     @classmethod
     def from_dict(cls, data: Any) -> EstimateTable:
         """Parse the JSON data of :meth:`to_dict`, strictly (no missing or unknown keys)."""
-        # Older tables lack 'starts', 'time_step' or 'robot'; fixed-n ones lack 'adaptive'.
-        optional = ("starts", "time_step", "robot", "adaptive")
+        # Older tables lack 'starts', 'time_step' or 'robot'; fixed-n ones lack 'adaptive',
+        # and those without obstacles 'obstacles' (and their estimates 'collisions').
+        optional = ("starts", "time_step", "robot", "adaptive", "obstacles")
         _keys(data, "the estimates file", _TABLE_KEYS, optional=optional)
         if not isinstance(data["estimates"], list):
             raise EstimatesError("'estimates' must be a list.")
         names = [f.name for f in fields(Estimate)]
         estimates = []
         for i, e in enumerate(data["estimates"]):
-            _keys(e, f"estimate {i}", names)
+            _keys(e, f"estimate {i}", names, optional=("collisions",))
             _text(e["label"], f"'label' of estimate {i}")
             if not isinstance(e["priority"], list):
                 raise EstimatesError(f"'priority' of estimate {i} must be a list of names.")
@@ -607,6 +625,7 @@ class EstimateTable:
             "seconds": math.fsum(e.seconds for e in self.estimates),
             "estimates": [e.to_dict() for e in self._ranked],
             "adaptive": None if self.adaptive is None else self.adaptive.to_dict(),
+            "obstacles": self.obstacles,
         }
 
 
@@ -628,7 +647,14 @@ def format_table(table: EstimateTable) -> str:
     def line(r: tuple[str, ...]) -> str:
         return f"{r[0]:<{widths[0]}}  {r[1]:>{widths[1]}}  {r[2]:>{widths[2]}}  {r[3]:>{widths[3]}}"
 
+    if table.obstacles:
+        title += f", {table.obstacles} obstacles"
     lines = [title, line(head), *map(line, rows)]
+    if table.obstacles:  # an obstacle's contacts, per walkout
+        touched = [
+            f"{e.label} {e.collisions:.1f}" for e in table.ranked() if e.collisions is not None
+        ]
+        lines.append("updates touching an obstacle, per walkout: " + ", ".join(touched))
     if table.adaptive is not None:
         lines.append(_adaptive_line(table.adaptive, len(table.estimates)))
     return "\n".join(lines) + "\n"

@@ -29,6 +29,7 @@ from ccb.checks import is_integer, is_real
 from ccb.errors import EstimatesError
 from ccb.estimates import METHODS, PAIRED, WalkoutResult, walkout_from_record, walkout_seed
 from ccb.io import RunLog, read_records
+from ccb.settings import MAX_OBSTACLES
 from ccb.stats import Outcome
 
 if TYPE_CHECKING:
@@ -72,6 +73,8 @@ class EstimateRequest:
     `furniture_path` (`ccb.models.furniture.furniture_dirs`; None: `DEFAULT_FURNITURE`).
     `recovery`: estimate the action's recovery chains (`basis.recovery_space`: its escape,
     then each composition) instead of its compositions; walkout method only.
+    `obstacles`: K boxes placed across each walkout's path (`ccb.diagrams.obstacles`; the
+    table records K, and each estimate its mean `collisions`).
     `validate` checks every field before anything is built.
     """
 
@@ -89,6 +92,7 @@ class EstimateRequest:
     start: Any = None  # online only: (q_start [rad], q_goal [rad], X_WT)
     recovery: bool = False  # walk out the action's recovery chains, not its compositions
     adaptive: Adaptive | None = None
+    obstacles: int = 0  # K: clutter boxes per walkout
 
     @property
     def per_composition(self) -> int:
@@ -130,6 +134,12 @@ class EstimateRequest:
             seed=self.seed, workers=workers, time_step=self.time_step,
             ready_noise=self.ready_noise,
         )  # fmt: skip
+        if isinstance(self.obstacles, bool) or not (
+            isinstance(self.obstacles, int) and 0 <= self.obstacles <= MAX_OBSTACLES
+        ):
+            raise EstimatesError(
+                f"obstacles must be an integer in [0, {MAX_OBSTACLES}], not {self.obstacles!r}."
+            )
         if not isinstance(self.recovery, bool):
             raise EstimatesError(f"recovery must be True or False, not {self.recovery!r}.")
         if not self.recovery:

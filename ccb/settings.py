@@ -14,6 +14,7 @@ MAX_PERIOD = 1.0  # [s] a controller that updates more slowly than this is not r
 # Plant steps per controller update at most: a plant step is at most one period and at least
 # 1/MAX_STEPS_PER_UPDATE of it, so that a tiny time step cannot make a run endless.
 MAX_STEPS_PER_UPDATE = 1000
+MAX_OBSTACLES = 8  # a walkout's clutter, at most (`ccb.diagrams.obstacles`)
 FORMULAS = ("projection", "task_priority")
 DEFAULT_FORMULA = "task_priority"  # what every composition in ccb runs
 

@@ -28,7 +28,7 @@ from ccb.diagrams.scenario import Scenario
 from ccb.diagrams.station import StationDiagram, build_station
 from ccb.errors import CcbError, EstimatesError, ExecutionError
 from ccb.pddl import plan as pddl_plan
-from ccb.systems.composition import NullspaceComposition, add_composition
+from ccb.systems.composition import NullspaceComposition, add_composition, refuse_witnesses
 from ccb.systems.events import EventMatch
 from ccb.systems.kinematics import ArmKinematics
 from ccb.systems.supervisor import JOINT, POSE, Supervisor, move_controllers
@@ -94,6 +94,7 @@ def build_assembly_diagram(
             arm_state, settings=composer_settings,
             plant_time_step=scenario.plant_config.time_step, suffix=f"_{i}",
         )  # fmt: skip
+        refuse_witnesses(added, "the assembly")
         composer = added.composer
         composer.set_name(f"composition_{i}[{composition.label}]")
         builder.Connect(supervisor.GetOutputPort(f"step_{i}"), composer.GetInputPort("step"))

@@ -56,6 +56,7 @@ from ccb.systems.composition import (
     NullspaceComposition,
     add_composition,
     composition_status,
+    refuse_witnesses,
 )
 from ccb.systems.controllers import ControllerSystem
 from ccb.systems.kinematics import ArmKinematics
@@ -121,6 +122,7 @@ def build_compose_diagram(
         builder, composition, controllers, kinematics, arm_state, settings=scenario.composer,
         plant_time_step=scenario.plant_config.time_step,
     )  # fmt: skip
+    refuse_witnesses(added, "the station")
     added.export(builder)
     composer, systems = added.composer, added.controllers
     desired = station.GetInputPort(f"{side}_arm_desired_state")

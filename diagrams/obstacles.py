@@ -22,7 +22,6 @@ import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.tree import FixedOffsetFrame
 
-MAX_OBSTACLES = 8
 SIZE = (0.06, 0.06, 0.30)  # [m] a box: about a table leg's footprint, taller than a part
 SPAN = (0.3, 0.7)  # fraction of the start-to-goal segment the centre lies at
 OFFSET = 0.04  # [m] the most the centre lies off the segment

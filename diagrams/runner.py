@@ -664,7 +664,7 @@ def run_estimate(
     step = {} if r.time_step is None else {"time_step": float(r.time_step)}
     config = WalkoutConfig.from_scenario(
         scenario, spec, r.action, fidelity=r.fidelity, steps=steps, starts=r.starts,
-        ready_noise=ready_noise, **step,
+        ready_noise=ready_noise, obstacles=r.obstacles, **step,
     ).validate()  # fmt: skip
     connect_task(spec, r.action, config.part or None)  # fail early
     method, start = r.method, r.start
@@ -694,7 +694,7 @@ def run_estimate(
         basis, r.action, results, method=method, fidelity=config.fidelity, steps=config.steps,
         seed=seed, starts=starts if starts == "uniform" else f"{starts} ±{ready_noise:g} rad",
         time_step=config.time_step if config.fidelity == "dynamic" else None,
-        robot=config.robot_arm, adaptive=adaptive,
+        robot=config.robot_arm, adaptive=adaptive, obstacles=config.obstacles,
     )  # fmt: skip
 
 

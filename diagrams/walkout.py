@@ -118,7 +118,13 @@ from ccb.models.robot_plant import (
     filter_robot_collisions,
     others_frozen,
 )
-from ccb.settings import MAX_STEPS_PER_UPDATE, ComposerSettings, WalkoutPlant, WalkoutSettings
+from ccb.settings import (
+    MAX_OBSTACLES,
+    MAX_STEPS_PER_UPDATE,
+    ComposerSettings,
+    WalkoutPlant,
+    WalkoutSettings,
+)
 from ccb.stats import Outcome
 from ccb.systems.composition import add_composition
 from ccb.systems.controllers import ControllerSystem
@@ -242,10 +248,10 @@ class WalkoutConfig:
         if (
             isinstance(k, bool)
             or not isinstance(k, numbers.Integral)
-            or not 0 <= k <= clutter.MAX_OBSTACLES
+            or not 0 <= k <= MAX_OBSTACLES
         ):
             raise ControllerError(
-                f"obstacles must be an integer in [0, {clutter.MAX_OBSTACLES}], not {k!r}"
+                f"obstacles must be an integer in [0, {MAX_OBSTACLES}], not {k!r}"
             )
         if not isinstance(self.plant, WalkoutPlant):
             raise ControllerError(f"plant must be a WalkoutPlant, not {self.plant!r}")

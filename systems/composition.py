@@ -374,6 +374,15 @@ class AddedComposition:
                     builder.ConnectInput(exported, port)
 
 
+def refuse_witnesses(added: AddedComposition, where: str) -> None:
+    """A ControllerError when a controller of `added` reads signed distances (`clearance`)
+    where nothing feeds them: today only walkout diagrams do (`WitnessSystem`)."""
+    if added.witness_inputs:
+        raise ControllerError(
+            f"{where} does not feed signed distances: a clearance controller runs in walkouts"
+        )
+
+
 def add_composition(
     builder: DiagramBuilder,
     composition: Composition,

@@ -482,3 +482,13 @@ def test_a_walkout_runs_a_composition_with_clearance(fidelity):
         result = worker.run("pos ◁ clearance", index=index, seed=3)
         assert result.outcome.value in ("met", "partial", "bad_progress"), result
         assert result.updates >= 1
+
+
+def test_the_station_refuses_a_clearance_it_cannot_feed():
+    from ccb.diagrams.compose import build_compose_diagram
+    from ccb.diagrams.scenario import load_scenario
+
+    controllers = {"pos": PositionController(tolerance=0.01), "clearance": ClearanceController()}
+    with pytest.raises(ControllerError, match="does not feed signed distances") as e:
+        build_compose_diagram(load_scenario(), "pos ◁ clearance", controllers)
+    assert "\n" not in str(e.value)

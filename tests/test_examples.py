@@ -61,3 +61,16 @@ def test_an_estimate_walks_out_with_its_scenario(tmp_path):
     scenario.write_text("walkout: {sample_tries: 0}\n")
     out = ccb("estimate", "insert", "--scenario", str(scenario), "--walkouts", "1")
     assert out.returncode == 2 and "sample_tries must be a positive integer" in out.stderr
+
+
+def test_the_clearance_basis_estimates_its_orderings_with_obstacles(tmp_path):
+    out = tmp_path / "insert.json"
+    done = ccb(
+        "estimate", "insert", "--basis", str(EXAMPLES / "clearance_basis.yaml"), "--obstacles",
+        "2", "--walkouts", "1", "--fidelity", "kinematic", "--out", str(out),
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    table = json.loads(out.read_text())
+    assert table["obstacles"] == 2
+    orderings = {tuple(e["priority"]) for e in table["estimates"]}
+    assert len(orderings) == 6 and all(set(p) == {"pos", "rot", "clearance"} for p in orderings)

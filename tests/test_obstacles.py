@@ -5,6 +5,11 @@ Real walkout plants and Simulator runs (swivel chair insert, uniform starts, see
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -15,12 +20,13 @@ from ccb.diagrams import obstacles as clutter
 from ccb.diagrams.runner import config_record
 from ccb.diagrams.walkout import WalkoutConfig, WalkoutWorker
 from ccb.errors import ControllerError, EstimatesError
-from ccb.estimates import WalkoutResult
+from ccb.estimates import EstimateTable, WalkoutResult, default_estimates_path
+from ccb.settings import MAX_OBSTACLES
 
 CHAIR = dict(furniture="swivel_chair", action="insert")
 
 
-@pytest.mark.parametrize("count", [-1, clutter.MAX_OBSTACLES + 1, True, 1.5, "2"])
+@pytest.mark.parametrize("count", [-1, MAX_OBSTACLES + 1, True, 1.5, "2"])
 def test_a_bad_obstacle_count_is_one_sentence(count):
     with pytest.raises(ControllerError, match="obstacles must be an integer in") as e:
         WalkoutConfig(**CHAIR, obstacles=count).validate()
@@ -91,3 +97,30 @@ def test_a_negative_collision_count_is_refused():
         WalkoutResult.from_dict({**record, "collisions": -1})
     with pytest.raises(EstimatesError, match="must be an integer"):
         WalkoutResult.from_dict({**record, "collisions": 1.5})
+
+
+def test_ccb_estimate_with_obstacles_records_them_and_their_contacts(tmp_path):
+    out = tmp_path / "insert.json"
+    done = subprocess.run(
+        [sys.executable, "-m", "ccb.cli", "--quiet", "estimate", "insert", "--obstacles", "2",
+         "--walkouts", "3", "--out", str(out)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "2 obstacles" in done.stdout and "updates touching an obstacle" in done.stdout
+    table = EstimateTable.load(out, default_basis(), "insert")
+    assert table.obstacles == 2 and all(e.collisions >= 0 for e in table.estimates)
+    data = json.loads(out.read_text())
+    assert data["obstacles"] == 2 and all("collisions" in e for e in data["estimates"])
+    shipped = json.loads(Path(default_estimates_path("insert")).read_text())
+    assert "obstacles" not in shipped and "collisions" not in shipped["estimates"][0]
+
+
+def test_a_bad_obstacle_flag_is_one_line(tmp_path):
+    done = subprocess.run(
+        [sys.executable, "-m", "ccb.cli", "estimate", "insert", "--obstacles", "9",
+         "--out", str(tmp_path / "x.json")],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert done.stderr.strip().count("\n") == 0 and "[0, 8]" in done.stderr
