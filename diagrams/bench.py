@@ -26,7 +26,10 @@ right by default), with that arm's shipped estimates for selection and assembly:
   ``update_bare_us``: the same update outside any diagram (the kinematic walkouts' loop,
   `CompiledUpdate`);
   ``floor_us``: the control plant's own SetPositions + CalcPoseInWorld +
-  CalcJacobianSpatialVelocity for that frame; ``update_over_floor``: update_us / floor_us.
+  CalcJacobianSpatialVelocity for that frame; ``update_over_floor``: update_us / floor_us;
+  ``update_clearance_us``: the update of ``pos ◁ rot ◁ clearance`` in its walkout diagram
+  (Python controllers, the `WitnessSystem`'s signed distances against the target at the
+  goal), and ``clearance_over_update``: that over update_us.
 - ``plant_step_us``: one step of the walkout plant alone (`WalkoutConfig.time_step`, one per
   update), in a Simulator with the arm's desired state fixed where it is.
 - ``fidelity``: the walkout plant (`WalkoutConfig.time_step`, the default contact) against
@@ -217,13 +220,43 @@ def _agreement(results, phis) -> float:
     return sum(same) / len(same)
 
 
-def _update_and_floor(
-    scale: Scale, on: WalkoutConfig
-) -> tuple[list[float], list[float], list[float]]:
+def _in_diagram(worker: WalkoutWorker, composition: Composition, q_goal, qs):
+    """Two loops over the arm angles `qs` [rad] in `composition`'s walkout diagram (the
+    target at the goal q_goal makes): the desired state the plant samples at an update
+    instant (no update yet, so one is due), for a new measured q each time, through the
+    composition's ports and caches; and setting q alone, the plant's own cost of its cache
+    invalidation, which is taken off."""
+    goals = worker.goals(q_goal, q_goal)
+    run = worker._simulation(composition)
+    d, context = run.diagram, run.context
+    d.set_goals(context, goals)
+    d._set_target_pose(run.plant_context, worker._target_pose(q_goal))
+    context.SetTime(0.0)
+    run.simulator.Initialize()
+    desired, sub = d.composer.GetOutputPort("desired_state"), run.composer_context
+    plant, plant_context, arm = d.plant, run.plant_context, d.arm
+
+    def in_diagram():
+        for q in qs:
+            plant.SetPositions(plant_context, arm, q)
+            desired.Eval(sub)
+
+    def moves():
+        for q in qs:
+            plant.SetPositions(plant_context, arm, q)
+
+    return in_diagram, moves
+
+
+def _update_and_floor(scale: Scale, on: WalkoutConfig) -> tuple[list[float], ...]:
     """Per-update µs of pos ◁ rot inside the walkout diagram, the same update outside it
-    (the kinematic walkouts' loop), and the control plant's pose and Jacobian alone, by
-    repetition (interleaved, so all three see the same load), at random configurations."""
+    (the kinematic walkouts' loop), the control plant's pose and Jacobian alone, and the
+    update of pos ◁ rot ◁ clearance (clearance on top; Python controllers and the
+    signed-distance witnesses) inside its walkout diagram, by repetition (interleaved, so
+    all four see the same load), at random configurations, the target at one goal."""
     from pydrake.multibody.tree import JacobianWrtVariable
+
+    from ccb.clearance import ClearanceController
 
     worker = WalkoutWorker(on)
     kin, X_GF = worker.kinematics, worker.X_GF
@@ -235,27 +268,14 @@ def _update_and_floor(
     goal_values = [goals[n] for n in composition.priority]
     composer = Composer(kin.q_lo, kin.q_hi, kin.v_max, worker.config.settings)
     qs = rng.uniform(kin.q_lo, kin.q_hi, (scale.configurations, kin.num_joints))
-
-    # In the diagram: the desired state the plant samples at an update instant (no update
-    # yet, so one is due), for a new measured q each time: the compiled composition, through
-    # its ports and caches. Setting q costs the plant its cache invalidation; that is timed
-    # alone and taken off.
-    run = worker._simulation(composition)
-    d, context = run.diagram, run.context
-    d.set_goals(context, goals)
-    context.SetTime(0.0)
-    run.simulator.Initialize()
-    desired, sub = d.composer.GetOutputPort("desired_state"), run.composer_context
-    plant, plant_context, arm = d.plant, run.plant_context, d.arm
-
-    def in_diagram():
-        for q in qs:
-            plant.SetPositions(plant_context, arm, q)
-            desired.Eval(sub)
-
-    def moves():  # the plant's own cost of a new q (cache invalidation), not the update's
-        for q in qs:
-            plant.SetPositions(plant_context, arm, q)
+    in_diagram, moves = _in_diagram(worker, composition, q_goal, qs)
+    guarded = WalkoutWorker(
+        on, controllers={"pos": worker.controllers["pos"], "rot": worker.controllers["rot"],
+                         "clearance": ClearanceController()},
+    )  # fmt: skip
+    with_clearance, moves_clearance = _in_diagram(
+        guarded, Composition.parse("pos ◁ rot ◁ clearance"), q_goal, qs
+    )
 
     compiled = CompiledUpdate(composer, controllers, kin.chain)
     tasks, X_EF = compiled.pack(goal_values), X_GF.GetAsMatrix4()
@@ -280,10 +300,15 @@ def _update_and_floor(
                 control_context, JacobianWrtVariable.kV, gripper, p_GF, world, world
             )
 
-    in_diagram(), moves(), bare(), floor()  # warm up
-    times = [[timeit.timeit(f, number=1) / len(qs) * 1e6 for f in (in_diagram, moves, bare, floor)]
+    loops = (in_diagram, moves, bare, floor, with_clearance, moves_clearance)
+    for loop in loops:  # warm up
+        loop()
+    times = [[timeit.timeit(f, number=1) / len(qs) * 1e6 for f in loops]
              for _ in range(scale.repeats)]  # fmt: skip
-    return [u - m for u, m, _, _ in times], [b for *_, b, _ in times], [f for *_, f in times]
+    return (
+        [t[0] - t[1] for t in times], [t[2] for t in times], [t[3] for t in times],
+        [t[4] - t[5] for t in times],
+    )  # fmt: skip
 
 
 def _plant_step_us(scale: Scale, on: WalkoutConfig) -> dict:
@@ -457,7 +482,7 @@ def run_bench(
                 phase(name, walkouts, fidelity, key, workers)
         adaptive = phase("adaptive estimates", _adaptive, scale, on, cores)
         runner.shutdown_pools()  # the bench's pool processes hold memory the rest does not need
-        update, bare, floor = phase("update and floor", _update_and_floor, scale, on)
+        update, bare, floor, guarded = phase("update and floor", _update_and_floor, scale, on)
         plant_step = phase("plant step", _plant_step_us, scale, on)
         fidelity_figure = phase("walkout fidelity", _fidelity, scale, on)
         planning = phase("planning", _planning, scale)
@@ -486,6 +511,8 @@ def run_bench(
         "update_bare_us": stats(bare),
         "floor_us": stats(floor),
         "update_over_floor": stats(u / f for u, f in zip(update, floor, strict=True)),
+        "update_clearance_us": stats(guarded),
+        "clearance_over_update": stats(g / u for g, u in zip(guarded, update, strict=True)),
         "plant_step_us": plant_step,
         "fidelity": fidelity_figure,
         "adaptive": adaptive,
@@ -522,7 +549,8 @@ def summary(report: dict) -> list[str]:
         f"×{fmt(r['workers_all'])} with {cores}",
         f"update: {fmt(report['update_us'], ' µs')} in the diagram, "
         f"{fmt(report['update_bare_us'], ' µs')} bare; floor {fmt(report['floor_us'], ' µs')}; "
-        f"×{fmt(report['update_over_floor'])}",
+        f"×{fmt(report['update_over_floor'])}; with clearance on top "
+        f"{fmt(report['update_clearance_us'], ' µs')} (×{fmt(report['clearance_over_update'])})",
         f"plant step: {fmt(report['plant_step_us'], ' µs')}",
         *(
             f"walkout dt {fid['time_step']} s against {fid['reference_time_step']} s, {action}, "

@@ -60,7 +60,10 @@ def _check_schema(report) -> None:
         for figure in report[key].values():
             _check(figure)
     assert 0 <= report["montecarlo_agreement"] <= 1
-    figures = ("update_us", "update_bare_us", "floor_us", "update_over_floor", "plant_step_us")
+    figures = (
+        "update_us", "update_bare_us", "floor_us", "update_over_floor", "plant_step_us",
+        "update_clearance_us", "clearance_over_update",
+    )  # fmt: skip
     for key in (*figures, "selection_us"):
         _check(report[key])
     assert set(report["planning_s"]) == {"swivel_chair", "table", "table_8", "table_16", "table_32"}
