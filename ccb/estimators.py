@@ -140,6 +140,8 @@ class EstimateRequest:
             raise EstimatesError(
                 f"obstacles must be an integer in [0, {MAX_OBSTACLES}], not {self.obstacles!r}."
             )
+        if self.obstacles and self.method == "pointwise":
+            raise EstimatesError("obstacles are placed in walkouts; the pointwise method has none.")
         if not isinstance(self.recovery, bool):
             raise EstimatesError(f"recovery must be True or False, not {self.recovery!r}.")
         if not self.recovery:

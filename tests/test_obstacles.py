@@ -124,3 +124,11 @@ def test_a_bad_obstacle_flag_is_one_line(tmp_path):
     )  # fmt: skip
     assert done.returncode == 2 and "Traceback" not in done.stderr
     assert done.stderr.strip().count("\n") == 0 and "[0, 8]" in done.stderr
+
+
+def test_pointwise_estimates_refuse_obstacles():
+    from ccb.estimators import EstimateRequest
+
+    request = EstimateRequest("insert", method="pointwise", obstacles=2)
+    with pytest.raises(EstimatesError, match="the pointwise method has none"):
+        request.validate(default_basis())
