@@ -625,7 +625,7 @@ class EstimateTable:
             "seconds": math.fsum(e.seconds for e in self.estimates),
             "estimates": [e.to_dict() for e in self._ranked],
             "adaptive": None if self.adaptive is None else self.adaptive.to_dict(),
-            "obstacles": self.obstacles,
+            **({"obstacles": self.obstacles} if self.obstacles else {}),
         }
 
 
@@ -791,7 +791,8 @@ def load_estimates(
 ) -> dict[str, EstimateTable]:
     """Estimate tables for `actions` (names of connect actions): from `paths`, one table per
     file, which must then cover every action; with no `paths`, the shipped tables. Each is
-    checked against `basis` and `robot` (`EstimateTable.load`); EstimatesError otherwise."""
+    checked against `basis` and `robot` (`EstimateTable.load`), and must be made without
+    obstacles (as the assembly runs); EstimatesError otherwise."""
     from ccb.basis import CausalControlBasis
 
     if not isinstance(basis, CausalControlBasis):
@@ -801,6 +802,11 @@ def load_estimates(
     sources: dict[str, str | os.PathLike] = {}
     for path in paths:
         table = EstimateTable.load(path, basis=basis, robot=robot)
+        if table.obstacles:  # the station holds no boxes: its predictions would be wrong
+            raise EstimatesError(
+                f"estimates file {path} was made among {table.obstacles} obstacles; the "
+                "assembly's scene has none."
+            )
         if table.action in tables:  # which one would win is not for us to guess
             raise EstimatesError(
                 f"estimates files {sources[table.action]} and {path} are both for "

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -26,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 from ccb import __version__
 from ccb.adaptive import Adaptive
 from ccb.checks import is_integer, is_real
+from ccb.controllers import CONTROLLER_KINDS
 from ccb.errors import EstimatesError
 from ccb.estimates import METHODS, PAIRED, WalkoutResult, walkout_from_record, walkout_seed
 from ccb.io import RunLog, read_records
@@ -135,13 +137,21 @@ class EstimateRequest:
             ready_noise=self.ready_noise,
         )  # fmt: skip
         if isinstance(self.obstacles, bool) or not (
-            isinstance(self.obstacles, int) and 0 <= self.obstacles <= MAX_OBSTACLES
+            isinstance(self.obstacles, numbers.Integral) and 0 <= self.obstacles <= MAX_OBSTACLES
         ):
             raise EstimatesError(
                 f"obstacles must be an integer in [0, {MAX_OBSTACLES}], not {self.obstacles!r}."
             )
         if self.obstacles and self.method == "pointwise":
             raise EstimatesError("obstacles are placed in walkouts; the pointwise method has none.")
+        if self.method == "pointwise" and any(
+            getattr(CONTROLLER_KINDS.get(basis.controller(name).kind), "needs_witnesses", False)
+            for name in basis.causal(self.action).controllers
+        ):
+            raise EstimatesError(
+                "a pointwise prediction has no signed distances: estimate a composition with "
+                "clearance by walkouts."
+            )
         if not isinstance(self.recovery, bool):
             raise EstimatesError(f"recovery must be True or False, not {self.recovery!r}.")
         if not self.recovery:

@@ -92,7 +92,7 @@ def merge_records(parts: list[Records]) -> Records:
         return parts[0]
     first = parts[0]
     for other in parts[1:]:
-        for key in ("action", "robot", "basis_hash"):
+        for key in ("action", "robot", "basis_hash", "obstacles"):
             if other.meta.get(key) != first.meta.get(key):
                 raise EstimatesError(f"training records of another {key} cannot be merged.")
         if not (np.array_equal(other.q_lo, first.q_lo) and np.array_equal(other.q_hi, first.q_hi)):
@@ -280,6 +280,11 @@ def load_training(
             raise EstimatesError(
                 f"training records {path} are of {meta.get('fidelity')} walkouts, not "
                 f"{fidelity} ones."
+            )
+        if meta.get("obstacles"):  # evaluation and the assembly run without them
+            raise EstimatesError(
+                f"training records {path} were made among {meta['obstacles']} obstacles; "
+                "these states have none."
             )
         if own_seed is not None and meta.get("paired") and meta.get("seed") == own_seed:
             raise EstimatesError(

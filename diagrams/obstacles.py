@@ -6,8 +6,9 @@ parked `PARKED` far below the scene until a walkout places it. Placement (`candi
 obstacle k's centre lies on the segment from the held site at the start to the site at the
 goal, at a fraction U[`SPAN`] along it, moved off it by U[0, `OFFSET`] in a random direction
 across it, with its long axis vertical (world z) and a random yaw; a candidate that touches
-the arm or the held part at the start or at the goal, the target, or an obstacle already
-placed is drawn again (`WalkoutWorker` checks, up to its sample tries). So the straight
+the arm or the held part at the start or at the goal is drawn again (`WalkoutWorker`
+checks, up to its sample tries). Boxes may overlap each other or the target: welded to the
+world, they are not checked against each other (as SceneGraph filters them). So the straight
 path of the held part crosses or grazes each box, and only a motion that goes around it
 avoids contact.
 

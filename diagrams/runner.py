@@ -664,7 +664,7 @@ def run_estimate(
     step = {} if r.time_step is None else {"time_step": float(r.time_step)}
     config = WalkoutConfig.from_scenario(
         scenario, spec, r.action, fidelity=r.fidelity, steps=steps, starts=r.starts,
-        ready_noise=ready_noise, obstacles=r.obstacles, **step,
+        ready_noise=ready_noise, obstacles=int(r.obstacles), **step,
     ).validate()  # fmt: skip
     connect_task(spec, r.action, config.part or None)  # fail early
     method, start = r.method, r.start
@@ -710,5 +710,6 @@ def _save_records(path, results, config: WalkoutConfig, basis, seed: int, method
         "basis_hash": basis.hash, "fidelity": config.fidelity, "steps": config.steps,
         "starts": config.starts, "time_step": config.time_step, "paired": False,
         "furniture": config.furniture.name,
+        **({"obstacles": config.obstacles} if config.obstacles else {}),
     }  # fmt: skip
     records_from_results(results, kin.q_lo, kin.q_hi, meta).save(path)

@@ -23,10 +23,11 @@ limits and collisions between objects.
 
 Clutter: with ``WalkoutConfig.obstacles`` = K, K boxes are placed across the held part's
 path from its start to its goal, clear of both (`ccb.diagrams.obstacles`), and each result
-counts the updates at which the arm or the held part touched one (`collisions`; kinematic
-walkouts pass through them and count the same). A controller that reads signed distances
-(`clearance`) gets them against the target and the obstacles, from a `WitnessSystem` in
-the walkout diagram, or from the sampler's plant in kinematic walkouts.
+counts the update instants, after the first, at which the arm or the held part touched one
+(`collisions`; kinematic walkouts pass through them and count the same instants). A
+controller that reads signed distances (`clearance`) gets them against the target and the
+obstacles, from a `WitnessSystem` in the walkout diagram, or from the sampler's plant in
+kinematic walkouts.
 
 Fidelity:
 
@@ -668,7 +669,13 @@ class WalkoutWorker:
         X_WT = _checked_pose(X_WT, "the target pose X_WT")
         if not (is_finite(depth) and depth >= 0):
             raise ControllerError(f"the penetration depth must be >= 0 m, not {depth!r}")
+        self._park_obstacles()
         return self._collision_free(q, X_WT, depth)
+
+    def _park_obstacles(self) -> None:
+        """Park the sampler's obstacles (a walkout leaves its own placed)."""
+        if self.config.obstacles:
+            clutter.set_poses(self._checker.plant, self._checker_plant, ())
 
     def _collision_free(self, q: np.ndarray, X_WT: RigidTransform, depth: float = 1e-3) -> bool:
         """`collision_free` of arguments known to be good (the sampler's own draws)."""
@@ -685,6 +692,7 @@ class WalkoutWorker:
         given up after `READY_TRIES` draws for a new goal."""
         if not isinstance(rng, np.random.Generator):
             raise ControllerError(f"sampling needs a numpy Generator, not {rng!r}")
+        self._park_obstacles()  # starts and goals are drawn as without them
         tries = self.config.sample_tries
         if self.config.starts == "uniform":
             q_goal, X_WT = self._goal(rng)
@@ -825,8 +833,6 @@ class WalkoutWorker:
         started, state = time.perf_counter(), None
         self._placed, self._collisions = (), 0  # this walkout's obstacles, and their count
         try:
-            if self.config.obstacles:  # starts and goals are drawn as without them
-                clutter.set_poses(self._checker.plant, self._checker_plant, ())
             q_start, q_goal, X_WT = start or self.sample(np.random.default_rng(wseed))
             state = (q_start, q_goal)
             self.kinematics.check_reachable(self.site_pose(q_goal).translation(), self.X_GF)
@@ -1031,23 +1037,23 @@ class WalkoutWorker:
             compiled = CompiledUpdate(composer, controllers, kin.chain)
             tasks = compiled.pack([goals[n] for n in composition.priority])
             X_GF = self.X_GF.GetAsMatrix4()
-            for _ in range(steps):
-                q = q + compiled.update(q, q, X_GF, tasks, progress)[0]
-                if counting:
+            for k in range(steps):
+                if counting and k:  # the state at update k, as dynamic walkouts see it
                     self._collisions += self.touches_obstacle(q)
+                q = q + compiled.update(q, q, X_GF, tasks, progress)[0]
                 if progress.done:
                     break
             return progress, q
         pairs = [(c.step, goals[n]) for c, n in zip(controllers, composition.priority, strict=True)]
         frame_state, compose, X_GF = kin.frame_state, composer.step, self.X_GF
         witnesses = self._witnesses_at(controllers, X_WT)
-        for _ in range(steps):
+        for k in range(steps):
+            if counting and k:  # the state at update k, as dynamic walkouts see it
+                self._collisions += self.touches_obstacle(q)
             frame = frame_state(q, X_GF)
             if witnesses is not None:
                 frame = replace(frame, witnesses=witnesses(q))
             q = q + compose([step(frame, goal) for step, goal in pairs], q, progress)
-            if counting:
-                self._collisions += self.touches_obstacle(q)
             if progress.done:
                 break
         return progress, q

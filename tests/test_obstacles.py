@@ -24,6 +24,7 @@ from ccb.estimates import EstimateTable, WalkoutResult, default_estimates_path
 from ccb.settings import MAX_OBSTACLES
 
 CHAIR = dict(furniture="swivel_chair", action="insert")
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 
 @pytest.mark.parametrize("count", [-1, MAX_OBSTACLES + 1, True, 1.5, "2"])
@@ -132,3 +133,40 @@ def test_pointwise_estimates_refuse_obstacles():
     request = EstimateRequest("insert", method="pointwise", obstacles=2)
     with pytest.raises(EstimatesError, match="the pointwise method has none"):
         request.validate(default_basis())
+
+
+def test_a_walkout_leaves_no_obstacle_in_the_next_sample(cluttered):
+    # An online estimate samples its start on a worker that ran walkouts before.
+    before = cluttered.sample(np.random.default_rng(2))
+    cluttered.run("rot ◁ pos", index=3, seed=0)
+    assert cluttered.obstacle_poses  # placed, and left placed
+    after = cluttered.sample(np.random.default_rng(2))
+    np.testing.assert_array_equal(before[0], after[0])
+    np.testing.assert_array_equal(before[1], after[1])
+
+
+def test_pointwise_refuses_a_basis_with_clearance():
+    from ccb.basis import CausalControlBasis
+    from ccb.estimators import EstimateRequest
+
+    basis = CausalControlBasis.from_yaml(EXAMPLES.joinpath("clearance_basis.yaml").read_text())
+    with pytest.raises(EstimatesError, match="no signed distances"):
+        EstimateRequest("insert", method="pointwise").validate(basis)
+
+
+def test_cluttered_tables_and_records_are_refused_where_the_scene_has_none(tmp_path):
+    from ccb.diagrams.evaluate import load_training
+    from ccb.estimates import load_estimates
+
+    out, records = tmp_path / "insert.json", tmp_path / "rec.npz"
+    done = subprocess.run(
+        [sys.executable, "-m", "ccb.cli", "--quiet", "estimate", "insert", "--obstacles", "1",
+         "--walkouts", "2", "--fidelity", "kinematic", "--out", str(out), "--records",
+         str(records)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    with pytest.raises(EstimatesError, match="made among 1 obstacles"):
+        load_estimates(default_basis(), ["insert"], [out])
+    with pytest.raises(EstimatesError, match="made among 1 obstacles"):
+        load_training([records], "insert", "baxter/right", default_basis(), "kinematic", None)
