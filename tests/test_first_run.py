@@ -122,7 +122,7 @@ def _stub_figures(monkeypatch) -> None:
         "_walkout_rate": (1.0, []),
         "_montecarlo_rate": (1.0, []),
         "_agreement": 1.0,
-        "_update_and_floor": ([1.0], [1.0], [1.0]),
+        "_update_and_floor": ([1.0], [1.0], [1.0], [1.0]),
         "_plant_step_us": one,
         "_fidelity": {},
         "_planning": {},
