@@ -849,7 +849,8 @@ def _run_fidelity(args) -> dict:
     names = {"default", *(args.variant or [v.name for v in VARIANTS])}
     request = FidelityRequest(
         variants=variants_named(names), pairs=args.pairs, seed=args.seed,
-        actions=tuple(args.action or ACTIONS), starts=tuple(args.starts or STARTS),
+        actions=tuple(dict.fromkeys(args.action or ACTIONS)),
+        starts=tuple(dict.fromkeys(args.starts or STARTS)),
         robot=str(args.robot or DEFAULT_ROBOT), arm=args.arm or "",
     )  # fmt: skip
     say = None if args.quiet else (lambda text: print(text, file=sys.stderr, flush=True))

@@ -365,15 +365,14 @@ def _replace_contact_properties(plant, scene_graph, options: WalkoutPlant) -> No
     """Give every proximity geometry the contact properties `options` sets (none for the
     default plant): the models' own are kept but for those."""
     replaced = options.properties()
-    if not replaced and options.friction is None:
+    if options.friction is not None:
+        mu = options.friction
+        replaced[("material", "coulomb_friction")] = CoulombFriction(mu, mu)
+    if not replaced:
         return
     inspector = scene_graph.model_inspector()
     for g in inspector.GetAllGeometryIds(Role.kProximity):
         props = ProximityProperties(inspector.GetProximityProperties(g))
-        if options.friction is not None:
-            replaced[("material", "coulomb_friction")] = CoulombFriction(
-                options.friction, options.friction
-            )
         for (group, name), value in replaced.items():
             if props.HasProperty(group, name):
                 props.UpdateProperty(group, name, value)
@@ -488,15 +487,15 @@ class WalkoutDiagram(Diagram):
         """`set_target_pose` of a pose known to be good (sampled, or checked at the start)."""
         self.plant.GetFrameByName(TARGET_ANCHOR).SetPoseInParentFrame(plant_context, X_WT)
 
-    def obstacle_contacts(self, context) -> int:
-        """The contacts (penetrating point pairs) between an obstacle and anything else in
-        this diagram's `context`: the arm, the held part (the target and the obstacles are
-        welded to the world, so never in contact with each other)."""
+    def touches_obstacle(self, context) -> bool:
+        """Whether anything penetrates an obstacle in this diagram's `context`: the arm or the
+        held part (the target and the obstacles are welded to the world, so never in contact
+        with each other)."""
         if not self.obstacle_geometries:
-            return 0
+            return False
         query = self.GetOutputPort("query_object").Eval(context)
         mine = self.obstacle_geometries
-        return sum(p.id_A in mine or p.id_B in mine for p in query.ComputePointPairPenetration())
+        return any(p.id_A in mine or p.id_B in mine for p in query.ComputePointPairPenetration())
 
     def _exclude_robot_contacts(self) -> None:
         """Let the moving arm pass through itself and the held part (see the module note)."""
@@ -889,7 +888,7 @@ class WalkoutWorker:
         """Whether the arm at q [rad] or its held part touches an obstacle of the last
         walkout (the sampler's plant, the target and the obstacles as it placed them)."""
         self._checker.plant.SetPositions(self._checker_plant, self._checker.arm, q)
-        return self._checker.obstacle_contacts(self._checker_context) > 0
+        return self._checker.touches_obstacle(self._checker_context)
 
     def run_recovery(self, index: int, seed: int, policy) -> WalkoutResult:
         """The recovery selector's walkout from paired start `index` (as `run(...,
@@ -1030,7 +1029,8 @@ class WalkoutWorker:
         q = np.array(q_start, dtype=float)
         progress = Progress()
         counting = bool(self.config.obstacles)
-        if counting:  # the sampler's context: the target and this walkout's obstacles
+        witnesses = self._witnesses_at(controllers)
+        if counting or witnesses:  # the sampler's context: the target, this walkout's obstacles
             self._checker._set_target_pose(self._checker_plant, X_WT)
             clutter.set_poses(self._checker.plant, self._checker_plant, self._placed)
         if CompiledUpdate.supports(controllers):  # the hot path: one compiled call an update
@@ -1046,7 +1046,6 @@ class WalkoutWorker:
             return progress, q
         pairs = [(c.step, goals[n]) for c, n in zip(controllers, composition.priority, strict=True)]
         frame_state, compose, X_GF = kin.frame_state, composer.step, self.X_GF
-        witnesses = self._witnesses_at(controllers, X_WT)
         for k in range(steps):
             if counting and k:  # the state at update k, as dynamic walkouts see it
                 self._collisions += self.touches_obstacle(q)
@@ -1058,18 +1057,16 @@ class WalkoutWorker:
                 break
         return progress, q
 
-    def _witnesses_at(self, controllers, X_WT):
+    def _witnesses_at(self, controllers):
         """None when none of `controllers` reads signed distances; else a function of arm
-        angles q [rad] to the `Witnesses` there, on the sampler's plant with the target at
-        X_WT (its query built once per influence distance)."""
+        angles q [rad] to the `Witnesses` there, on the sampler's plant as it is (the caller
+        places the target and the obstacles; the query is built once per influence)."""
         if not any(c.needs_witnesses for c in controllers):
             return None
         reach = max(c.influence for c in controllers if c.needs_witnesses)
         if (query := self._queries.get(reach)) is None:
             query = self._queries[reach] = self._checker.clearance_query(self.config, controllers)
         plant, ctx, arm = self._checker.plant, self._checker_plant, self._checker.arm
-        self._checker._set_target_pose(ctx, X_WT)
-        clutter.set_poses(plant, ctx, self._placed)
 
         def at(q):
             plant.SetPositions(ctx, arm, q)
@@ -1109,31 +1106,24 @@ class WalkoutWorker:
         steps = self.config.steps if steps is None else min(steps, self.config.steps)
         period = composer.period
 
-        def record(root):  # the arm at each update instant
-            if (k := round(root.get_time() / period)) > len(path):
+        counting, seen = bool(self.config.obstacles), [0]  # update instants passed
+
+        def at_update(root):  # at each update instant: the arm's path, an obstacle touched
+            if (k := round(root.get_time() / period)) > seen[0]:
                 if abs(root.get_time() - k * period) < 1e-6 * period:  # the k-th update instant
-                    path.append(d.plant.GetPositions(run.plant_context, d.arm))
-            return EventStatus.DidNothing()
-
-        counted = [0]  # update instants seen by `count`
-
-        def count(root):  # the updates at which the arm or its part touches an obstacle
-            if path is not None:
-                record(root)
-            if (k := round(root.get_time() / period)) > counted[0]:
-                if abs(root.get_time() - k * period) < 1e-6 * period:
-                    counted[0] = k
-                    self._collisions += d.obstacle_contacts(context) > 0
+                    seen[0] = k
+                    if path is not None:
+                        path.append(d.plant.GetPositions(run.plant_context, d.arm))
+                    if counting:
+                        self._collisions += d.touches_obstacle(context)
             return EventStatus.DidNothing()
 
         # The composition ends the run at its last update (`end_after`): no monitor to call,
         # unless a path is recorded or obstacle contacts are counted.
-        if self.config.obstacles:
-            run.simulator.set_monitor(count)
-        elif path is None:
+        if path is None and not counting:
             run.simulator.clear_monitor()
         else:
-            run.simulator.set_monitor(record)
+            run.simulator.set_monitor(at_update)
         run.simulator.Initialize()
         # Updates fall at 0, P, 2P, ...: the run's k-th is at (k - 1) P, and the composition
         # ends the run at its T-th (`end_after`); a shorter budget stops half a period after.
